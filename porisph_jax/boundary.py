@@ -1,0 +1,67 @@
+"""Wall boundary conditions through virtual markers (METHOD.md §5-6, T3.1-T3.11).
+
+Each boundary particle j has a marker X_J = x_j + d_j n_j on the solid surface; marker
+values are Shepard interpolations over fluid neighbours (``operators.shepard`` over the
+marker pairs of ``neighbors.marker_pairs``).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from porisph_jax import operators
+
+
+def _tangential(v, normal):
+    return v - jnp.sum(v * normal, axis=-1, keepdims=True) * normal
+
+
+def wall_velocity(u_all, vol_all, mpairs, boundary):
+    """Boundary-particle velocity from its marker (§6): (Nb, D).
+
+    slip: u_j = <u>_J - (<u>_J . n) n;  no-slip: u_j = -(<u>_J - (<u>_J . n) n).
+    """
+    tangential = _tangential(operators.shepard(u_all, vol_all, mpairs), boundary.normal)
+    sign = 2.0 * boundary.slip - 1.0
+    return sign[:, None] * tangential
+
+
+def wall_extension(v_all, vol_all, mpairs):
+    """Boundary-particle value of a fluid field for the PPE divergence: the marker value.
+
+    [beyond the thesis] In ``<div UD*>`` the boundary particles carry the Shepard value
+    of UD* at their marker (normal component included), not the slip/no-slip velocity
+    of §6. With the Neumann condition of §5 (dP/dn = rho_w f . n) the wall flux is
+    already imposed through the pressure; giving the boundary particles zero normal
+    velocity as well counts the same flux twice, which at rest puts a spurious source
+    of size rho_w g / d into the first fluid layer (a tank at rest then starts to move).
+    The slip/no-slip velocities of ``wall_velocity`` are used for the viscous term.
+    """
+    return operators.shepard(v_all, vol_all, mpairs)
+
+
+def normal_offset(x_rows, x_boundary_nbr, normal_nbr):
+    """s = n_j . (x_i - x_j): normal distance from boundary particle j up to fluid i."""
+    return jnp.sum(normal_nbr * (x_rows - x_boundary_nbr), axis=-1)
+
+
+def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
+    """Boundary-particle pressure after the solve (§6, with the offset of §5):
+
+        P_j = < P_i - rho (f_J . n_j) n_j . (x_i - x_j) >_J
+
+    i.e. ``<P>_J - d_j rho <f>_J . n_j`` with every fluid pressure first carried along
+    the normal to the marker by the Neumann gradient dP/dn = rho f . n. [beyond the
+    thesis] The thesis takes the plain Shepard mean <P>_J, which is biased low by
+    rho |g| times the mean height of the fluid neighbours above the marker (~ d); with
+    the offset a fluid at rest gets exactly hydrostatic wall pressures.
+    """
+    x_wall = x_all[-boundary.dist.shape[0]:]
+    fn = jnp.sum(force_marker * boundary.normal, axis=-1)
+    s = normal_offset(operators.gather(x_all, mpairs), x_wall[:, None, :],
+                      boundary.normal[:, None, :])
+    carried = operators.gather(p_all, mpairs) - rho * fn[:, None] * s
+    weight = operators.gather(vol_all, mpairs) * mpairs.w
+    total = jnp.sum(weight, axis=1)
+    has = total > 0.0
+    return jnp.where(has, jnp.sum(weight * carried, axis=1) / jnp.where(has, total, 1.0), 0.0)

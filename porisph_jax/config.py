@@ -1,0 +1,707 @@
+"""Scene configuration: TOML → validated, frozen dataclasses (config → scene, STYLE.md).
+
+Every key is checked for its type, range and (for vectors) length; unknown keys are
+errors with a did-you-mean suggestion. Each problem raises a :class:`ConfigError` whose
+message names the file, the key path (``fluid[1].max``), the bad value and what is
+allowed, with units. SI units throughout. The schema (defaults shown)::
+
+    [scene]       name, dim = 2, dx = 0.01 [m], t_end = 2.0 [s], dt = 1e-3 [s],
+                  output_every = 0.1 [s], dtype = "float64"
+    [physics]     rho = 1000 [kg/m^3], nu = 1e-6 [m^2/s], gravity = [0, .., -9.81] [m/s^2],
+                  turbulence = true, cs = 0.2
+    [numerics]    alpha_r = 0.01, beta_n = 0.015, cg_rtol = 1e-8, cg_maxiter = 1000,
+                  skin = 0.5 [dx], chunk = 50, free_surface = true, periodic = false
+    [domain]      min, max [m]  (optional; required when periodic)
+    [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
+    [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
+                  condition = "no-slip" | "slip"
+    [validation]  free-form table, kept as a dict
+
+Use :func:`load_config` for a file, :func:`parse_config` for a dict (a notebook), and
+:meth:`SceneConfig.replace` / :meth:`SceneConfig.override` for re-validated overrides
+(``cfg.replace(dx=0.005, t_end=1.0)``).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import difflib
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from porisph_jax import geometry
+
+Vector = tuple[float, ...]
+
+
+class ConfigError(Exception):
+    """A configuration problem: ``source`` (file), ``path`` (key path) and a message."""
+
+    def __init__(self, source: str, path: str, message: str):
+        self.source = source
+        self.path = path
+        where = f"{source}: {path}" if path else source
+        super().__init__(f"{where}: {message}")
+
+
+# --------------------------------------------------------------------------- dataclasses
+
+
+@dataclass(frozen=True)
+class SceneSection:
+    """``[scene]``: name; dim (2 or 3); dx: particle spacing d [m]; t_end [s]; dt: fixed
+    time step [s]; output_every: interval between output frames [s]; dtype of arrays."""
+
+    name: str = "scene"
+    dim: int = 2
+    dx: float = 0.01
+    t_end: float = 2.0
+    dt: float = 1.0e-3
+    output_every: float = 0.1
+    dtype: str = "float64"
+
+
+@dataclass(frozen=True)
+class PhysicsSection:
+    """``[physics]``: rho: water density rho_w [kg/m^3]; nu: kinematic viscosity [m^2/s];
+    gravity (D,) [m/s^2]; turbulence: Smagorinsky on/off; cs: Smagorinsky constant
+    (METHOD.md §1)."""
+
+    rho: float = 1000.0
+    nu: float = 1.0e-6
+    gravity: Vector = (0.0, -9.81)
+    turbulence: bool = True
+    cs: float = 0.2
+
+
+@dataclass(frozen=True)
+class NumericsSection:
+    """``[numerics]``: alpha_r: PPE relaxation (§5); beta_n: Neumann coefficient (§5);
+    cg_rtol, cg_maxiter: CG tolerance and cap; skin: neighbour skin in units of dx;
+    chunk: steps per scan chunk; free_surface: detect the free surface (§7); periodic:
+    periodic box in every direction."""
+
+    alpha_r: float = 0.01
+    beta_n: float = 0.015
+    cg_rtol: float = 1.0e-8
+    cg_maxiter: int = 1000
+    skin: float = 0.5
+    chunk: int = 50
+    free_surface: bool = True
+    periodic: bool = False
+
+
+@dataclass(frozen=True)
+class DomainSection:
+    """``[domain]``: the box [min, max] (D,) [m]; the periodic box when periodic."""
+
+    min: Vector
+    max: Vector
+
+
+@dataclass(frozen=True)
+class FluidSpec:
+    """One ``[[fluid]]`` object: a box [min, max] or a 2D polygon; initial velocity [m/s]."""
+
+    shape: str
+    min: Vector | None = None
+    max: Vector | None = None
+    vertices: tuple[tuple[float, float], ...] | None = None
+    velocity: Vector = (0.0, 0.0)
+
+    def geometry(self) -> geometry.Box | geometry.Polygon:
+        """The shape as a :mod:`porisph_jax.geometry` object."""
+        if self.shape == "box":
+            return geometry.Box(self.min, self.max)
+        return geometry.Polygon(self.vertices)
+
+
+@dataclass(frozen=True)
+class WallSpec:
+    """One ``[[wall]]`` solid: a tank (fluid box [min, max], optional lid), a solid box or
+    a 2D solid polygon; condition "slip" or "no-slip" (METHOD.md §6)."""
+
+    shape: str
+    min: Vector | None = None
+    max: Vector | None = None
+    vertices: tuple[tuple[float, float], ...] | None = None
+    lid: bool = False
+    condition: str = "no-slip"
+
+    @property
+    def slip(self) -> float:
+        """1.0 for a slip wall, 0.0 for no-slip (``Boundary.slip``)."""
+        return 1.0 if self.condition == "slip" else 0.0
+
+    def geometry(self) -> geometry.Tank | geometry.Box | geometry.Polygon:
+        """The solid as a :mod:`porisph_jax.geometry` object."""
+        if self.shape == "tank":
+            return geometry.Tank(self.min, self.max, lid=self.lid)
+        if self.shape == "box":
+            return geometry.Box(self.min, self.max)
+        return geometry.Polygon(self.vertices)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """A validated scene description. ``source`` names where it came from (messages)."""
+
+    scene: SceneSection
+    physics: PhysicsSection
+    numerics: NumericsSection
+    fluid: tuple[FluidSpec, ...]
+    wall: tuple[WallSpec, ...] = ()
+    domain: DomainSection | None = None
+    validation: dict = field(default_factory=dict)
+    source: str = field(default="<dict>", compare=False)
+
+    @property
+    def dim(self) -> int:
+        return self.scene.dim
+
+    @property
+    def dx(self) -> float:
+        return self.scene.dx
+
+    def to_dict(self) -> dict:
+        """The TOML-shaped dict of this config (``parse_config(cfg.to_dict()) == cfg``)."""
+        out: dict[str, Any] = {
+            "scene": dataclasses.asdict(self.scene),
+            "physics": _listify(dataclasses.asdict(self.physics)),
+            "numerics": dataclasses.asdict(self.numerics),
+        }
+        if self.domain is not None:
+            out["domain"] = _listify(dataclasses.asdict(self.domain))
+        out["fluid"] = [_spec_dict(f, _FLUID_KEYS[f.shape]) for f in self.fluid]
+        if self.wall:
+            out["wall"] = [_spec_dict(w, _WALL_KEYS[w.shape]) for w in self.wall]
+        if self.validation:
+            out["validation"] = copy.deepcopy(self.validation)
+        return out
+
+    def override(self, overrides: Mapping[str, Any]) -> SceneConfig:
+        """A re-validated copy with dotted keys replaced: ``{"scene.dx": 0.005}``.
+
+        List items are addressed as ``"fluid[0].velocity"``.
+        """
+        d = self.to_dict()
+        for key, value in overrides.items():
+            _set_path(d, key, value, self.source)
+        return parse_config(d, source=self.source)
+
+    def replace(self, **kwargs: Any) -> SceneConfig:
+        """A re-validated copy with fields replaced.
+
+        Keywords are either a section name (``physics=PhysicsSection(...)``, ``fluid=``)
+        or a key that is unique across the sections ``scene``, ``physics`` and
+        ``numerics`` (``dx=``, ``t_end=``, ``nu=``, ``chunk=`` ...).
+        """
+        sections = {"scene", "physics", "numerics", "domain", "fluid", "wall", "validation"}
+        direct = {k: v for k, v in kwargs.items() if k in sections}
+        cfg = dataclasses.replace(self, **direct) if direct else self
+        dotted = {}
+        for key, value in kwargs.items():
+            if key in sections:
+                continue
+            owner = _SHORT_KEYS.get(key)
+            if owner is None:
+                raise ConfigError(
+                    self.source,
+                    key,
+                    "cannot override: unknown key"
+                    + _did_you_mean(key, list(_SHORT_KEYS) + sorted(sections)),
+                )
+            dotted[f"{owner}.{key}"] = value
+        return cfg.override(dotted)
+
+
+def _listify(d: dict) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+
+def _spec_dict(spec, keys: tuple[str, ...]) -> dict:
+    out = {}
+    for k in keys:
+        v = getattr(spec, k)
+        if k == "vertices":
+            v = [list(p) for p in v]
+        elif isinstance(v, tuple):
+            v = list(v)
+        out[k] = v
+    return out
+
+
+def _set_path(d: dict, key: str, value: Any, source: str) -> None:
+    parts = key.split(".")
+    node: Any = d
+    for i, part in enumerate(parts):
+        name, index = part, None
+        if part.endswith("]") and "[" in part:
+            name, idx = part[:-1].split("[", 1)
+            index = int(idx)
+        last = i == len(parts) - 1
+        if last and index is None:
+            node[name] = value
+            return
+        if index is None:
+            node = node.setdefault(name, {})
+        else:
+            try:
+                item = node[name][index]
+            except (KeyError, IndexError, TypeError):
+                raise ConfigError(source, key, f"cannot override: no item {part}") from None
+            if last:
+                node[name][index] = value
+                return
+            node = item
+
+
+# --------------------------------------------------------------------------- key checks
+
+
+@dataclass(frozen=True)
+class _Key:
+    """One scalar/vector key: how to check it and how to describe it in a message."""
+
+    kind: str  # "float" | "int" | "bool" | "str" | "choice" | "vector" | "vertices"
+    doc: str  # meaning with units, e.g. "initial particle spacing d [m]"
+    lo: float | None = None
+    lo_open: bool = False
+    hi: float | None = None
+    hi_open: bool = False
+    choices: tuple[str, ...] = ()
+    ints: tuple[int, ...] = ()  # allowed int values, if restricted
+
+    def allowed(self, dim: int | None = None) -> str:
+        """A sentence saying what values are allowed (``dim``: the vector length D)."""
+        if self.kind == "choice":
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.ints:
+            return "one of " + ", ".join(str(i) for i in self.ints)
+        base = {
+            "float": "a number",
+            "int": "an integer",
+            "bool": "true or false",
+            "str": "a string",
+            "vector": f"a list of {dim or 'D'} numbers",
+            "vertices": "a list of [x, z] pairs",
+        }[self.kind]
+        rng = []
+        if self.lo is not None:
+            rng.append(f"{'>' if self.lo_open else '>='} {self.lo:g}")
+        if self.hi is not None:
+            rng.append(f"{'<' if self.hi_open else '<='} {self.hi:g}")
+        if self.lo is not None and self.hi is not None:
+            lb = "(" if self.lo_open else "["
+            rb = ")" if self.hi_open else "]"
+            return f"{base} in {lb}{self.lo:g}, {self.hi:g}{rb}"
+        return f"{base} {' and '.join(rng)}".rstrip()
+
+
+def _fmt(value: Any) -> str:
+    return repr(value)
+
+
+class _Checker:
+    """Validation helpers bound to one source (file name) for the messages."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, path: str, message: str) -> ConfigError:
+        return ConfigError(self.source, path, message)
+
+    def bad(self, path: str, value: Any, spec: _Key, why: str = "") -> ConfigError:
+        why = f" ({why})" if why else ""
+        return self.fail(
+            path, f"{_fmt(value)} is not allowed{why}: {spec.doc} must be {spec.allowed()}"
+        )
+
+    def table(self, path: str, value: Any) -> dict:
+        if not isinstance(value, dict):
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: must be a table "
+                f"([{path}] in TOML), got {type(value).__name__}",
+            )
+        return value
+
+    def unknown_keys(self, path: str, table: dict, allowed: list[str], context: str = "") -> None:
+        for key in table:
+            if key not in allowed:
+                where = f"{path}.{key}" if path else str(key)
+                ctx = f" {context}" if context else ""
+                raise self.fail(
+                    where,
+                    f"unknown key {key!r}{ctx}"
+                    f"{_did_you_mean(str(key), allowed)}; allowed keys: "
+                    f"{', '.join(allowed)}",
+                )
+
+    def number(self, path: str, value: Any, spec: _Key) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.bad(path, value, spec, f"got {type(value).__name__}")
+        v = float(value)
+        if not math.isfinite(v):
+            raise self.bad(path, value, spec, "not finite")
+        return v
+
+    def value(self, path: str, value: Any, spec: _Key, dim: int | None = None) -> Any:
+        """Check ``value`` against ``spec``; returns the normalised value."""
+        k = spec.kind
+        if k == "bool":
+            if not isinstance(value, bool):
+                raise self.bad(path, value, spec, f"got {type(value).__name__}")
+            return value
+        if k in ("str", "choice"):
+            if not isinstance(value, str):
+                raise self.bad(path, value, spec, f"got {type(value).__name__}")
+            if k == "choice" and value not in spec.choices:
+                hint = _did_you_mean(value, spec.choices).strip(" ()")
+                raise self.bad(path, value, spec, hint)
+            if k == "str" and not value:
+                raise self.bad(path, value, spec, "empty")
+            return value
+        if k == "int":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise self.bad(path, value, spec, f"got {type(value).__name__}")
+            if spec.ints and value not in spec.ints:
+                raise self.bad(path, value, spec)
+            self._range(path, value, value, spec)
+            return value
+        if k == "float":
+            v = self.number(path, value, spec)
+            self._range(path, value, v, spec)
+            return v
+        if k == "vector":
+            return self.vector(path, value, spec, dim)
+        if k == "vertices":
+            return self.vertices(path, value, spec)
+        raise AssertionError(k)  # pragma: no cover
+
+    def _range(self, path: str, raw: Any, v: float, spec: _Key) -> None:
+        if spec.lo is not None and (v < spec.lo or (spec.lo_open and v == spec.lo)):
+            raise self.bad(path, raw, spec)
+        if spec.hi is not None and (v > spec.hi or (spec.hi_open and v == spec.hi)):
+            raise self.bad(path, raw, spec)
+
+    def vector(self, path: str, value: Any, spec: _Key, dim: int) -> Vector:
+        if not isinstance(value, (list, tuple)):
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: {spec.doc} must be a list "
+                f"of {dim} numbers (dim = {dim}), got "
+                f"{type(value).__name__}",
+            )
+        if len(value) != dim:
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: {spec.doc} must have "
+                f"{dim} components (dim = {dim}), got {len(value)}",
+            )
+        comp = _Key("float", spec.doc + " component")
+        return tuple(self.number(f"{path}[{i}]", c, comp) for i, c in enumerate(value))
+
+    def vertices(self, path: str, value: Any, spec: _Key) -> tuple[tuple[float, float], ...]:
+        if not isinstance(value, (list, tuple)):
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: {spec.doc} must be "
+                f"{spec.allowed()}, got {type(value).__name__}",
+            )
+        if len(value) < 3:
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: a polygon needs at least "
+                f"3 vertices, got {len(value)}",
+            )
+        pt = _Key("vector", "a polygon vertex [x, z] [m]")
+        verts = tuple(self.vector(f"{path}[{i}]", v, pt, 2) for i, v in enumerate(value))
+        problem = geometry.polygon_problem(verts)
+        if problem is not None:
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: {problem}; "
+                "a polygon must be simple (no self-intersection)",
+            )
+        return verts
+
+
+def _did_you_mean(word: str, options) -> str:
+    match = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
+    return f" (did you mean {match[0]!r}?)" if match else ""
+
+
+# --------------------------------------------------------------------------- the schema
+
+_SCENE_KEYS: dict[str, _Key] = {
+    "name": _Key("str", "scene.name (a label)"),
+    "dim": _Key("int", "the spatial dimension D", ints=(2, 3)),
+    "dx": _Key("float", "the initial particle spacing d [m]", lo=0.0, lo_open=True),
+    "t_end": _Key("float", "the end time [s]", lo=0.0, lo_open=True),
+    "dt": _Key("float", "the fixed time step [s]", lo=0.0, lo_open=True),
+    "output_every": _Key("float", "the interval between output frames [s]", lo=0.0, lo_open=True),
+    "dtype": _Key("choice", "the array dtype", choices=("float32", "float64")),
+}
+_PHYSICS_KEYS: dict[str, _Key] = {
+    "rho": _Key("float", "the water density rho_w [kg/m^3]", lo=0.0, lo_open=True),
+    "nu": _Key("float", "the kinematic viscosity [m^2/s]", lo=0.0),
+    "gravity": _Key("vector", "the gravity vector [m/s^2]"),
+    "turbulence": _Key("bool", "Smagorinsky turbulence on/off"),
+    "cs": _Key("float", "the Smagorinsky constant Cs [-]", lo=0.0),
+}
+_NUMERICS_KEYS: dict[str, _Key] = {
+    "alpha_r": _Key("float", "the PPE relaxation alpha_r [-]", lo=0.0),
+    "beta_n": _Key("float", "the Neumann coefficient beta_N [-]", lo=0.0, hi=1.0, hi_open=True),
+    "cg_rtol": _Key(
+        "float", "the CG relative tolerance [-]", lo=0.0, lo_open=True, hi=1.0, hi_open=True
+    ),
+    "cg_maxiter": _Key("int", "the CG iteration cap", lo=1),
+    "skin": _Key("float", "the neighbour skin [in units of dx]", lo=0.0),
+    "chunk": _Key("int", "the number of steps per scan chunk", lo=1),
+    "free_surface": _Key("bool", "free-surface detection on/off"),
+    "periodic": _Key("bool", "periodic box on/off"),
+}
+_BOX_KEY = {
+    "min": _Key("vector", "the lower corner [m]"),
+    "max": _Key("vector", "the upper corner [m]"),
+}
+_VERTICES_KEY = _Key("vertices", "the polygon vertices [m]")
+_VELOCITY_KEY = _Key("vector", "the initial velocity [m/s]")
+_LID_KEY = _Key("bool", "the tank lid on/off")
+_CONDITION_KEY = _Key("choice", "the wall condition", choices=("slip", "no-slip"))
+_SHAPE_FLUID = _Key("choice", "the fluid shape", choices=("box", "polygon"))
+_SHAPE_WALL = _Key("choice", "the wall shape", choices=("tank", "box", "polygon"))
+
+# which keys each shape takes (in to_dict order)
+_FLUID_KEYS = {
+    "box": ("shape", "min", "max", "velocity"),
+    "polygon": ("shape", "vertices", "velocity"),
+}
+_WALL_KEYS = {
+    "tank": ("shape", "min", "max", "lid", "condition"),
+    "box": ("shape", "min", "max", "condition"),
+    "polygon": ("shape", "vertices", "condition"),
+}
+_TOP_LEVEL = ("scene", "physics", "numerics", "domain", "fluid", "wall", "validation")
+
+_SHORT_KEYS: dict[str, str] = {
+    **{k: "scene" for k in _SCENE_KEYS},
+    **{k: "physics" for k in _PHYSICS_KEYS},
+    **{k: "numerics" for k in _NUMERICS_KEYS},
+}
+
+
+def _section(
+    chk: _Checker,
+    raw: dict,
+    name: str,
+    keys: dict[str, _Key],
+    cls,
+    dim: int | None,
+    defaults: Mapping[str, Any] | None = None,
+) -> Any:
+    defaults = defaults or {}
+    table = chk.table(name, raw.get(name, {}))
+    chk.unknown_keys(name, table, list(keys))
+    values = {}
+    for key, spec in keys.items():
+        if key in table:
+            values[key] = chk.value(f"{name}.{key}", table[key], spec, dim)
+        elif key in defaults:
+            values[key] = defaults[key]
+    return cls(**values)
+
+
+def _required(
+    chk: _Checker, table: dict, path: str, key: str, spec: _Key, dim: int, context: str
+) -> Any:
+    if key not in table:
+        raise chk.fail(
+            f"{path}.{key}",
+            f"missing key {key!r} ({context}): {spec.doc} must be {spec.allowed(dim)}",
+        )
+    return chk.value(f"{path}.{key}", table[key], spec, dim)
+
+
+def _corners(chk: _Checker, table: dict, path: str, dim: int, what: str):
+    lo = _required(chk, table, path, "min", _BOX_KEY["min"], dim, what)
+    hi = _required(chk, table, path, "max", _BOX_KEY["max"], dim, what)
+    for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
+        if not a < b:
+            raise chk.fail(
+                f"{path}.max",
+                f"{list(hi)} is not allowed: the upper corner "
+                f"[m] must be > min = {list(lo)} in every "
+                f"component (component {i}: {b:g} <= {a:g})",
+            )
+    return lo, hi
+
+
+def _shape_of(chk: _Checker, table: dict, path: str, spec: _Key, dim: int) -> str:
+    if "shape" not in table:
+        raise chk.fail(f"{path}.shape", f"missing key 'shape': {spec.doc} must be {spec.allowed()}")
+    shape = chk.value(f"{path}.shape", table["shape"], spec)
+    if shape == "polygon" and dim == 3:
+        raise chk.fail(
+            f"{path}.shape",
+            "'polygon' is not allowed with dim = 3: polygons "
+            "are 2D only; use 'box' (or 'tank' for a wall)",
+        )
+    return shape
+
+
+def _fluid(chk: _Checker, table: Any, path: str, dim: int) -> FluidSpec:
+    table = chk.table(path, table)
+    shape = _shape_of(chk, table, path, _SHAPE_FLUID, dim)
+    chk.unknown_keys(path, table, list(_FLUID_KEYS[shape]), f"for shape = {shape!r}")
+    velocity = (
+        tuple(0.0 for _ in range(dim))
+        if "velocity" not in table
+        else chk.value(f"{path}.velocity", table["velocity"], _VELOCITY_KEY, dim)
+    )
+    if shape == "box":
+        lo, hi = _corners(chk, table, path, dim, "a fluid box needs min and max")
+        return FluidSpec(shape, min=lo, max=hi, velocity=velocity)
+    verts = _required(
+        chk, table, path, "vertices", _VERTICES_KEY, dim, "a fluid polygon needs vertices"
+    )
+    return FluidSpec(shape, vertices=verts, velocity=velocity)
+
+
+def _wall(chk: _Checker, table: Any, path: str, dim: int) -> WallSpec:
+    table = chk.table(path, table)
+    shape = _shape_of(chk, table, path, _SHAPE_WALL, dim)
+    chk.unknown_keys(path, table, list(_WALL_KEYS[shape]), f"for shape = {shape!r}")
+    condition = chk.value(f"{path}.condition", table.get("condition", "no-slip"), _CONDITION_KEY)
+    if shape == "polygon":
+        verts = _required(
+            chk, table, path, "vertices", _VERTICES_KEY, dim, "a wall polygon needs vertices"
+        )
+        return WallSpec(shape, vertices=verts, condition=condition)
+    lo, hi = _corners(chk, table, path, dim, f"a {shape} needs min and max")
+    lid = chk.value(f"{path}.lid", table.get("lid", False), _LID_KEY)
+    return WallSpec(shape, min=lo, max=hi, lid=lid, condition=condition)
+
+
+def _objects(chk: _Checker, raw: dict, name: str) -> list:
+    items = raw.get(name, [])
+    if isinstance(items, dict):  # [fluid] written instead of [[fluid]]: accept one table
+        items = [items]
+    if not isinstance(items, list):
+        raise chk.fail(
+            name, f"{_fmt(items)} is not allowed: must be an array of tables ([[{name}]] in TOML)"
+        )
+    return items
+
+
+# --------------------------------------------------------------------------- entry points
+
+
+def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
+    """Validate a TOML-shaped dict and return the :class:`SceneConfig`.
+
+    Raises :class:`ConfigError` naming ``source``, the key path, the value and what is
+    allowed.
+    """
+    chk = _Checker(source)
+    if not isinstance(raw, Mapping):
+        raise chk.fail("", f"a config must be a table (a dict), got {type(raw).__name__}")
+    raw = dict(raw)
+    chk.unknown_keys("", raw, list(_TOP_LEVEL), "at the top level")
+
+    default_name = Path(source).stem if not source.startswith("<") else "scene"
+    scene = _section(chk, raw, "scene", _SCENE_KEYS, SceneSection, None, {"name": default_name})
+    dim = scene.dim
+    if scene.dt > scene.t_end:
+        raise chk.fail(
+            "scene.dt",
+            f"{scene.dt!r} is not allowed: the time step [s] must "
+            f"be <= t_end = {scene.t_end!r} [s]",
+        )
+    physics = _section(
+        chk,
+        raw,
+        "physics",
+        _PHYSICS_KEYS,
+        PhysicsSection,
+        dim,
+        {"gravity": tuple([0.0] * (dim - 1) + [-9.81])},
+    )
+    numerics = _section(chk, raw, "numerics", _NUMERICS_KEYS, NumericsSection, None)
+
+    domain = None
+    if "domain" in raw:
+        table = chk.table("domain", raw["domain"])
+        chk.unknown_keys("domain", table, ["min", "max"])
+        lo, hi = _corners(chk, table, "domain", dim, "[domain] needs min and max")
+        domain = DomainSection(lo, hi)
+
+    fluid_items = _objects(chk, raw, "fluid")
+    if not fluid_items:
+        raise chk.fail(
+            "fluid", "missing: at least one [[fluid]] object (a box or a polygon) is required"
+        )
+    fluid = tuple(_fluid(chk, t, f"fluid[{i}]", dim) for i, t in enumerate(fluid_items))
+    wall = tuple(_wall(chk, t, f"wall[{i}]", dim) for i, t in enumerate(_objects(chk, raw, "wall")))
+
+    if numerics.periodic:
+        if domain is None:
+            raise chk.fail(
+                "domain",
+                "missing: numerics.periodic = true needs a [domain] "
+                "table with min and max (the periodic box) [m]",
+            )
+        if wall:
+            raise chk.fail(
+                "wall",
+                f"{len(wall)} wall object(s) are not allowed with "
+                "numerics.periodic = true (a periodic box has no walls)",
+            )
+
+    validation = {}
+    if "validation" in raw:
+        validation = copy.deepcopy(chk.table("validation", raw["validation"]))
+
+    return SceneConfig(
+        scene=scene,
+        physics=physics,
+        numerics=numerics,
+        fluid=fluid,
+        wall=wall,
+        domain=domain,
+        validation=validation,
+        source=source,
+    )
+
+
+def load_config(path: str | Path) -> SceneConfig:
+    """Read and validate a TOML scene file (see the module docstring for the schema)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(str(path), "", "no such file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), "", f"invalid TOML: {e}") from None
+    return parse_config(raw, source=str(path))
+
+
+__all__ = [
+    "ConfigError",
+    "SceneConfig",
+    "SceneSection",
+    "PhysicsSection",
+    "NumericsSection",
+    "DomainSection",
+    "FluidSpec",
+    "WallSpec",
+    "parse_config",
+    "load_config",
+]

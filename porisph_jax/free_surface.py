@@ -1,0 +1,54 @@
+"""Free-surface detection, porosity adapted (METHOD.md §7, Marrone et al. 2010, T3.18-T3.24).
+
+lambda_i is the smallest eigenvalue of L_i = sum_j V_j (x_j - x_i) (x) grad W_ij:
+lambda <= 0.20 free surface, lambda > 0.75 interior, in between the umbrella scan:
+i is on the surface unless a neighbour lies in the cone of half-angle pi/4 around the
+outward normal (|x_j - x_i| < sqrt(2) H_i) or in the scan disc |x_j - T| < H_i beyond it,
+with T = x_i + H_i n_i and H_i = 1.2 d / eps_i^(1/D).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+from porisph_jax import operators
+
+LAMBDA_SURFACE = 0.20
+LAMBDA_INTERIOR = 0.75
+
+
+def smallest_eigenvalue(lmat):
+    """Smallest eigenvalue of the symmetric part of L, shape (R,)."""
+    sym = 0.5 * (lmat + jnp.swapaxes(lmat, -1, -2))
+    return jnp.linalg.eigvalsh(sym)[..., 0]
+
+
+def outward_normal(lmat, vol_all, pairs, lam):
+    """n_i = l / |l|, l = -L_i^-1 sum_j V_j grad W_ij (§7); unit vectors, (R, D)."""
+    gsum = jnp.sum(operators.gather(vol_all, pairs)[..., None] * pairs.gw, axis=1)
+    ok = lam > 1e-3
+    eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
+    safe = jnp.where(ok[:, None, None], lmat, eye)
+    l = -jnp.linalg.solve(safe, gsum[..., None])[..., 0]
+    norm = jnp.linalg.norm(l, axis=-1)
+    has = norm > 0.0
+    return jnp.where(has[:, None], l / jnp.where(has, norm, 1.0)[:, None], 0.0)
+
+
+def detect(vol_all, pairs, eps_rows, facts):
+    """Boolean (R,) free-surface flag for the fluid rows (§7)."""
+    lmat = operators.correction_matrix(vol_all, pairs)
+    lam = smallest_eigenvalue(lmat)
+    normal = outward_normal(lmat, vol_all, pairs, lam)
+    big_h = 1.2 * facts.dx / eps_rows ** (1.0 / facts.dim)
+    xji = -pairs.rij
+    r = jnp.where(pairs.valid, pairs.r, jnp.inf)
+    near = r < math.sqrt(2.0) * big_h[:, None]
+    cos_angle = jnp.sum(xji * normal[:, None, :], axis=-1)
+    in_cone = near & (cos_angle > math.cos(math.pi / 4.0) * r)
+    to_scan = xji - big_h[:, None, None] * normal[:, None, :]
+    in_disc = ~near & (jnp.sum(to_scan**2, axis=-1) < big_h[:, None] ** 2)
+    covered = jnp.any(pairs.valid & (in_cone | in_disc), axis=1)
+    return (lam <= LAMBDA_SURFACE) | ((lam <= LAMBDA_INTERIOR) & ~covered)

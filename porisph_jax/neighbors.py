@@ -1,0 +1,137 @@
+"""Neighbour search (jax-md cell lists) and per-step pair geometry.
+
+One jax-md Dense neighbour list serves the whole scene. Its point set is the union
+
+    [fluid | wall | thin wall | virtual markers of the boundary particles]
+
+and a custom mask keeps only the pairs some operator uses: a fluid row sees fluid and
+boundary particles (the SPH sums of METHOD.md §3), a marker row sees fluid only (the
+Shepard interpolation of §6), a boundary row sees nothing. Boundary particles and markers
+never move, so the skin test (``dr_threshold``) only fires when fluid has moved.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition, space
+
+from porisph_jax import kernels
+from porisph_jax.state import Boundary, SceneFacts, _pytree
+
+Array = jax.Array
+
+
+def displacement(facts: SceneFacts):
+    """Displacement ``d(Ra, Rb) = Ra - Rb`` of the scene's space (free or periodic)."""
+    if facts.periodic:
+        disp, _ = space.periodic(jnp.asarray(facts.box))
+    else:
+        disp, _ = space.free()
+    return disp
+
+
+def wrap(x, facts: SceneFacts):
+    """Map positions back into the periodic box (identity in free space)."""
+    if not facts.periodic:
+        return x
+    origin = jnp.asarray(facts.origin, x.dtype)
+    box = jnp.asarray(facts.box, x.dtype)
+    return origin + jnp.mod(x - origin, box)
+
+
+def markers(x, boundary: Boundary, facts: SceneFacts):
+    """Virtual marker positions X_J = x_j + d_j n_j of the boundary particles (§6)."""
+    xb = x[facts.n_fluid:]
+    return xb + boundary.dist[:, None] * boundary.normal
+
+
+def union_positions(x, boundary: Boundary, facts: SceneFacts):
+    """Positions seen by the neighbour search, shifted into [0, box)."""
+    origin = jnp.asarray(facts.origin, x.dtype)
+    pts = jnp.concatenate([x, markers(x, boundary, facts)]) if facts.has_walls else x
+    return pts - origin
+
+
+def _mask_fn(facts: SceneFacts):
+    nf, npart = facts.n_fluid, facts.n_particles
+
+    def mask(idx):
+        n_all = idx.shape[0]
+        rows = jnp.arange(n_all)[:, None]
+        keep = jnp.where(rows < nf, idx < npart, (rows >= npart) & (idx < nf))
+        return jnp.where(keep, idx, n_all)
+
+    return mask
+
+
+def neighbor_fn(facts: SceneFacts, capacity_multiplier: float = 1.3):
+    """jax-md neighbour-list builder for the scene, cutoff 2 hk plus ``facts.skin``."""
+    return partition.neighbor_list(
+        displacement(facts),
+        np.asarray(facts.box),
+        r_cutoff=kernels.SUPPORT * facts.h,
+        dr_threshold=facts.skin,
+        capacity_multiplier=capacity_multiplier,
+        custom_mask_function=_mask_fn(facts),
+        format=partition.NeighborListFormat.Dense,
+    )
+
+
+def overflowed(nbrs) -> Array:
+    """True if the neighbour (or cell) buffer overflowed: reallocate and redo the chunk."""
+    return nbrs.did_buffer_overflow
+
+
+@_pytree
+@dataclass(frozen=True)
+class Pairs:
+    """Geometry of the (row, neighbour) pairs of a set of rows, padded pairs zeroed.
+
+    j: (R, K) neighbour index into the SPH particles (clipped into range; padded pairs
+    have ``valid`` False and zero weights); valid: (R, K) inside the support;
+    rij: (R, K, D) x_row - x_j; r: (R, K); w: (R, K) W_ij; gw: (R, K, D) grad_i W_ij;
+    f: (R, K) F_ij = r_ij . grad W_ij / (r^2 + eta^2), eta^2 = 1e-4 hk^2 (METHOD.md).
+    """
+
+    j: Array
+    valid: Array
+    rij: Array
+    r: Array
+    w: Array
+    gw: Array
+    f: Array
+
+
+def pair_geometry(x_rows, idx, x_all, facts: SceneFacts) -> Pairs:
+    """Pair geometry of rows at ``x_rows`` (R, D) with neighbours ``idx`` (R, K)."""
+    h, dim = facts.h, facts.dim
+    n = x_all.shape[0]
+    j = jnp.minimum(idx, n - 1)
+    disp = jax.vmap(jax.vmap(displacement(facts), (None, 0)), (0, 0))
+    rij = disp(x_rows, x_all[j])
+    r2 = jnp.sum(rij**2, axis=-1)
+    valid = (idx < n) & (r2 < (kernels.SUPPORT * h) ** 2) & (r2 > 0.0)
+    r = jnp.sqrt(jnp.where(valid, r2, 1.0))
+    rij = jnp.where(valid[..., None], rij, 0.0)
+    wij = jnp.where(valid, kernels.w(r, h, dim), 0.0)
+    gw = kernels.grad_w(rij, jnp.where(valid, r, 0.0), h, dim)
+    f = jnp.sum(rij * gw, axis=-1) / (jnp.where(valid, r, 0.0) ** 2 + 1e-4 * h**2)
+    return Pairs(j=j, valid=valid, rij=rij, r=r, w=wij, gw=gw, f=f)
+
+
+def fluid_pairs(x, nbrs, facts: SceneFacts) -> Pairs:
+    """Pairs of the fluid rows (neighbours: fluid and boundary particles)."""
+    idx = nbrs.idx[: facts.n_fluid]
+    return pair_geometry(x[: facts.n_fluid], jnp.where(idx < facts.n_particles, idx,
+                                                       x.shape[0]), x, facts)
+
+
+def marker_pairs(x, boundary: Boundary, nbrs, facts: SceneFacts) -> Pairs:
+    """Pairs of the virtual-marker rows (neighbours: fluid only)."""
+    idx = nbrs.idx[facts.n_particles:]
+    idx = jnp.where(idx < facts.n_fluid, idx, x.shape[0])
+    return pair_geometry(markers(x, boundary, facts), idx, x, facts)

@@ -1,0 +1,94 @@
+"""SPH operators with the mass and density correction (METHOD.md §3, T3.12-T3.17).
+
+Every operator is a sum over the pairs of a set of rows (``neighbors.Pairs``). Arrays
+suffixed ``_all`` are indexed by neighbour (length n_particles); ``_rows`` by row.
+``vol_all`` are the particle volumes V_j = m_j / rho_hat_j; under the correction the
+neighbour's mass enters only as V_j rho_hat_i, so every sum below weighs by V_j.
+Padded pairs carry zero weights, so no sum needs a mask.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from porisph_jax import kernels
+
+
+def gather(values_all, pairs):
+    """Neighbour values a_j, shape (R, K, ...)."""
+    return values_all[pairs.j]
+
+
+def divergence(u_rows, u_all, vol_all, pairs):
+    """<div U>_i = sum_j V_j (U_j - U_i) . grad W_ij, shape (R,) (§3)."""
+    du = gather(u_all, pairs) - u_rows[:, None, :]
+    return jnp.sum(gather(vol_all, pairs) * jnp.sum(du * pairs.gw, axis=-1), axis=1)
+
+
+def laplacian(p_rows, p_all, vol_all, pairs):
+    """<lap P>_i = sum_j 2 V_j F_ij (P_i - P_j), shape (R,) (§3)."""
+    dp = p_rows[:, None] - gather(p_all, pairs)
+    return jnp.sum(2.0 * gather(vol_all, pairs) * pairs.f * dp, axis=1)
+
+
+def viscous(u_rows, u_all, nu_pair, vol_all, pairs):
+    """<nuE lap U>_i = sum_j V_j (nuE_i + nuE_j) F_ij (U_i - U_j), shape (R, D) (§3).
+
+    ``nu_pair``: (R, K) the pair viscosity nuE_i + nuE_j.
+    """
+    coef = gather(vol_all, pairs) * nu_pair * pairs.f
+    du = u_rows[:, None, :] - gather(u_all, pairs)
+    return jnp.sum(coef[..., None] * du, axis=1)
+
+
+def gradient_symmetric(p_rows, p_all, vol_all, pairs):
+    """<grad P>_i = sum_j V_j (P_j + P_i) grad W_ij, shape (R, D) (§3)."""
+    coef = gather(vol_all, pairs) * (gather(p_all, pairs) + p_rows[:, None])
+    return jnp.sum(coef[..., None] * pairs.gw, axis=1)
+
+
+def kernel_sum(vol_rows, vol_all, pairs, facts):
+    """sum_j V_j W_ij with the self term V_i W(0), shape (R,) (§3 density, §5)."""
+    w0 = kernels.sigma(facts.dim, facts.h)
+    return jnp.sum(gather(vol_all, pairs) * pairs.w, axis=1) + vol_rows * w0
+
+
+def strain_rate_sq(u_rows, u_all, vol_all, pairs):
+    """S_i^2 = -1/2 sum_j V_j |U_i - U_j|^2 F_ij >= 0 (intrinsic velocities), (R,) (§1)."""
+    du2 = jnp.sum((u_rows[:, None, :] - gather(u_all, pairs)) ** 2, axis=-1)
+    return -0.5 * jnp.sum(gather(vol_all, pairs) * du2 * pairs.f, axis=1)
+
+
+def shepard(values_all, vol_all, pairs):
+    """Shepard interpolation sum_j V_j phi_j W_ij / sum_j V_j W_ij (0 with no neighbour).
+
+    values_all may have trailing dimensions; returns shape (R, ...) (§6 markers, §9).
+    """
+    weight = gather(vol_all, pairs) * pairs.w
+    total = jnp.sum(weight, axis=1)
+    has = total > 0.0
+    vals = gather(values_all, pairs)
+    extra = (None,) * (vals.ndim - 2)
+    num = jnp.sum(weight[(...,) + extra] * vals, axis=1)
+    denom = jnp.where(has, total, 1.0)[(...,) + extra]
+    return jnp.where(has[(...,) + extra], num / denom, 0.0)
+
+
+def correction_matrix(vol_all, pairs):
+    """L_i = sum_j V_j (x_j - x_i) (x) grad W_ij, shape (R, D, D) (§7, §9); ~ I inside."""
+    outer = -pairs.rij[..., :, None] * pairs.gw[..., None, :]
+    return jnp.sum(gather(vol_all, pairs)[..., None, None] * outer, axis=1)
+
+
+def gradient_renormalised(phi_rows, phi_all, vol_all, pairs):
+    """grad phi_i = L_i^-1 sum_j V_j (phi_j - phi_i) grad W_ij, exact for linear phi (§9).
+
+    Rows whose L is (near) singular fall back to the un-renormalised sum.
+    """
+    lmat = correction_matrix(vol_all, pairs)
+    dphi = gather(phi_all, pairs) - phi_rows[:, None]
+    raw = jnp.sum((gather(vol_all, pairs) * dphi)[..., None] * pairs.gw, axis=1)
+    ok = jnp.abs(jnp.linalg.det(lmat)) > 1e-6
+    eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
+    safe = jnp.where(ok[:, None, None], lmat, eye)
+    return jnp.where(ok[:, None], jnp.linalg.solve(safe, raw[..., None])[..., 0], raw)

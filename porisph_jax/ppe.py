@@ -1,0 +1,159 @@
+"""Stabilised pressure Poisson equation, matrix-free (METHOD.md §5, T2.50).
+
+    <lap P>_i = (Cr_i/eps_i) ( (rho_w/dt) <div UD*>_i + alpha_r rho_hat_i (1 - sum_j V_j W_ij) / dt^2 )
+
+Rows are scaled by -V_i so that the operator is symmetric positive definite:
+
+    (M P)_i = d_i P_i - sum_{j interior fluid} c_ij P_j,     c_ij = -2 V_i V_j F_ij >= 0,
+    d_i     = sum_{j fluid} c_ij + beta_N sum_{j boundary} c_ij,
+
+where the boundary terms come from the Neumann condition P_j = (1 - beta_N) P_i
+- d_j rho_w f_J . n_j, whose known part moves to the right-hand side. Free-surface rows
+are Dirichlet P = 0 (identity rows, no coupling). With neither walls nor a free surface
+(a periodic box) M is singular: the right-hand side and the iterate are kept zero-mean.
+
+The solve is a preconditioned CG. JAX's ``jax.scipy.sparse.linalg.cg`` reports neither
+its iteration count nor its residual, which we record every step, so ``pcg`` is the same
+algorithm and stopping rule (|r| <= rtol |b|, Jacobi preconditioner, warm start) written
+out to return them, wrapped like JAX's in ``lax.custom_linear_solve(symmetric=True)`` so
+that derivatives are implicit (one more solve), not unrolled iterations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from porisph_jax import operators
+from porisph_jax.state import _pytree
+
+Array = jax.Array
+
+
+@_pytree
+@dataclass(frozen=True)
+class System:
+    """Matrix-free PPE operator for the fluid rows.
+
+    coef: (R, K) c_ij for interior fluid pairs (0 elsewhere); j: (R, K) neighbours;
+    diag: (R,) d_i (1 on Dirichlet rows); interior: (R,) bool unknown rows;
+    singular: () True when M has the constant null space.
+    """
+
+    coef: Array
+    j: Array
+    diag: Array
+    interior: Array
+    singular: bool = field(default=False, metadata=dict(static=True))
+
+
+def build_system(vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singular=False):
+    """Assemble c_ij and d_i (see module docstring). ``is_fluid_nbr``: (R, K) bool."""
+    n_rows = vol_rows.shape[0]
+    c = -2.0 * vol_rows[:, None] * operators.gather(vol_all, pairs) * pairs.f
+    c_fluid = jnp.where(is_fluid_nbr, c, 0.0)
+    c_wall = jnp.where(is_fluid_nbr, 0.0, c)
+    diag = jnp.sum(c_fluid, axis=1) + beta_n * jnp.sum(c_wall, axis=1)
+    j_interior = jnp.concatenate([interior, jnp.zeros((1,), bool)])[
+        jnp.where(is_fluid_nbr, pairs.j, n_rows)]
+    coef = jnp.where(interior[:, None] & j_interior, c_fluid, 0.0)
+    diag = jnp.where(interior, diag, 1.0)
+    return System(coef=coef, j=jnp.where(is_fluid_nbr, pairs.j, 0), diag=diag,
+                  interior=interior, singular=singular)
+
+
+def matvec(system: System, p):
+    """(M p)_i, shape (R,)."""
+    return system.diag * p - jnp.sum(system.coef * p[system.j], axis=1)
+
+
+def neumann_rhs(x_rows, x_all, vol_all, pairs, is_fluid_nbr, normal_all, force_marker_all,
+                rho):
+    """Known part of the Neumann wall terms of row i (§5):
+
+        sum_{j boundary} 2 V_j F_ij rho (f_J . n_j) s_ij,   s_ij = n_j . (x_i - x_j).
+
+    [beyond the thesis] METHOD.md §5 writes P_j = (1 - beta_N) P_i - d_j rho f_J . n_j,
+    i.e. s_ij = d_j, which treats P_i as the surface pressure: the Neumann flux is then
+    cut by d_j / (d_j + distance of i to the wall) and a tank at rest starts with ~40 %
+    of its hydrostatic pressure. With s_ij the pressure is carried from x_i to x_j along
+    the normal, exact for dP/dn = rho f . n; the matrix is unchanged (still symmetric).
+    """
+    normal = operators.gather(normal_all, pairs)
+    fn = jnp.sum(operators.gather(force_marker_all, pairs) * normal, axis=-1)
+    s = jnp.sum(normal * (x_rows[:, None, :] - operators.gather(x_all, pairs)), axis=-1)
+    term = 2.0 * operators.gather(vol_all, pairs) * pairs.f * rho * fn * s
+    return jnp.sum(jnp.where(is_fluid_nbr, 0.0, term), axis=1)
+
+
+def lagged_beta(p_prev_rows, vol_all, pairs, is_fluid_nbr, beta_n):
+    """sum_{j boundary} 2 V_j F_ij beta_N P_i^n: the beta_N term lagged by one step.
+
+    [beyond the thesis] beta_N P_i stays in the matrix diagonal (as in the thesis, it
+    keeps CG well conditioned), and the same term at the previous pressure goes to the
+    right-hand side, so the Neumann condition is not biased by beta_N P_i: the thesis'
+    (1 - beta_N) P_i shifts the wall pressure by 1.5 % of the local pressure, which at
+    depth H is 0.015 H / d times the hydrostatic step rho g d across the wall (0.75 at
+    H = 0.5 m, d = 10 mm). Lagged, the bias is beta_N (P^{n+1} - P^n): zero at rest.
+    """
+    c = 2.0 * operators.gather(vol_all, pairs) * pairs.f * beta_n
+    return jnp.sum(jnp.where(is_fluid_nbr, 0.0, c), axis=1) * p_prev_rows
+
+
+def source(div_star, ksum, cr, eps, rho, alpha_r, dt):
+    """Right-hand side of §5 before scaling: (Cr/eps)(rho/dt div + alpha_r rho_hat (1-sum)/dt^2)."""
+    rho_hat = eps * rho
+    return (cr / eps) * (rho / dt * div_star + alpha_r * rho_hat * (1.0 - ksum) / dt**2)
+
+
+def _project(x, singular):
+    return x - jnp.mean(x) if singular else x
+
+
+def pcg(mv, b, x0, inv_diag, rtol, maxiter: int, singular: bool = False):
+    """Jacobi-preconditioned CG (the algorithm of jax.scipy.sparse.linalg.cg).
+
+    Returns (x, (iterations, relative residual |b - M x| / |b|)).
+    """
+    b = _project(b, singular)
+    bnorm2 = jnp.vdot(b, b)
+    tol2 = rtol**2 * bnorm2
+    x0 = _project(x0, singular)
+    r0 = b - mv(x0)
+    z0 = inv_diag * r0
+    init = (x0, r0, z0, z0, jnp.vdot(r0, z0), jnp.vdot(r0, r0), jnp.zeros((), jnp.int32))
+
+    def cond(state):
+        *_, rr, k = state
+        return (rr > tol2) & (k < maxiter)
+
+    def body(state):
+        x, r, z, p, gamma, _, k = state
+        ap = mv(p)
+        alpha = gamma / jnp.vdot(p, ap)
+        x = x + alpha * p
+        r = r - alpha * ap
+        z = inv_diag * r
+        gamma_new = jnp.vdot(r, z)
+        p = z + (gamma_new / gamma) * p
+        return x, r, z, p, gamma_new, jnp.vdot(r, r), k + 1
+
+    x, *_, k = lax.while_loop(cond, body, init)
+    x = _project(x, singular)
+    res = b - mv(x)
+    rel = jnp.sqrt(jnp.vdot(res, res) / jnp.where(bnorm2 > 0, bnorm2, 1.0))
+    return x, (k, rel)
+
+
+def solve(system: System, b, x0, rtol, maxiter: int):
+    """Solve M p = b; returns (p, (iterations, relative residual)). Differentiable."""
+    inv_diag = 1.0 / system.diag
+    mv = lambda v: matvec(system, v)  # noqa: E731
+
+    def _solve(matvec_fn, rhs):
+        return pcg(matvec_fn, rhs, x0, inv_diag, rtol, maxiter, system.singular)
+
+    return lax.custom_linear_solve(mv, b, solve=_solve, symmetric=True, has_aux=True)

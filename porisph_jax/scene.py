@@ -1,0 +1,445 @@
+"""Particle generation: a validated :class:`SceneConfig` → the initial :class:`Scene`.
+
+Numpy (float64) for the generation, converted to jnp arrays of the config dtype at the
+end. The rules (see also METHOD.md Notation and §6):
+
+* Fluid, on a lattice of spacing d at cell centres. A box [a, b] gets
+  ``a + (i + 0.5) d`` for ``i in range(round((b - a) / d))`` per axis; a polygon gets the
+  points of the global lattice (cell centres ``origin + (i + 0.5) d``, origin 0, or
+  ``domain.min`` when periodic) inside it. Fluid points inside a wall solid (for a
+  tank: anywhere outside its inner box, below the rim) or closer than d/2 to it are
+  dropped; points of a later fluid object closer than d/2 to one of an earlier object
+  are merged (kept once, with the earlier object's velocity).
+* Walls, three layers deep: the global-lattice points inside each solid within 3 d of
+  its fluid-facing surface (a Tank: its square-cornered shell of thickness 3 d, corner
+  regions included), each with the exact ``normal`` (solid → fluid) and ``dist`` of
+  :mod:`porisph_jax.geometry`, so that the virtual marker ``x + dist * normal`` lies on
+  the surface (§6); ``slip`` 1.0 for "slip", 0.0 for "no-slip". A lattice point shared by
+  overlapping solids is kept once, from the solid with the smaller ``dist``.
+* Order: all fluid, then all walls. ``mass = rho d^D``; fluid ``u`` = the object's
+  initial velocity, walls 0; ``p = 0``, ``t = 0``, ``step = 0``; ``kind`` 0 fluid, 1 wall.
+* Neighbour box (:class:`SceneFacts`): ``origin = min(x) - 4 d``,
+  ``box = max(x) - min(x) + 8 d``; periodic: ``origin = domain.min``,
+  ``box = domain.max - domain.min`` (fluid wrapped into it).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import cKDTree
+
+from porisph_jax import geometry
+from porisph_jax.config import ConfigError, FluidSpec, SceneConfig
+from porisph_jax.state import Boundary, Particles, Scene, SceneFacts, make_params
+
+log = logging.getLogger(__name__)
+
+WALL_LAYERS = 3  # wall depth in particle spacings (METHOD.md §6, thesis: three layers)
+MARGIN = 4  # free space around the particles in the neighbour box, in spacings
+_CHUNK = 1 << 17  # points per geometry query (bounds the (n, faces, D) temporaries)
+_LATTICE_TOL = 1e-9  # relative to d: inclusive lattice bounds and distance thresholds
+
+
+@dataclass(frozen=True)
+class SceneNotes:
+    """What the generation did, for the log and the run summary.
+
+    n_fluid_candidates: fluid points laid by all fluid objects; n_fluid_in_walls: dropped
+    as inside or closer than d/2 to a wall solid; n_fluid_merged: dropped as coinciding
+    (< d/2) with a point of an earlier fluid object; n_fluid_wrapped: moved into the
+    periodic box; n_wall_duplicates: wall points shared by overlapping solids (kept
+    once); fluid_per_object, wall_per_object: particles kept per [[fluid]] / [[wall]];
+    messages: warnings in words.
+    """
+
+    n_fluid_candidates: int
+    n_fluid_in_walls: int
+    n_fluid_merged: int
+    n_fluid_wrapped: int
+    n_wall_duplicates: int
+    fluid_per_object: tuple[int, ...]
+    wall_per_object: tuple[int, ...]
+    messages: tuple[str, ...] = ()
+
+    def summary(self) -> str:
+        """One paragraph for the log."""
+        s = (
+            f"fluid: {sum(self.fluid_per_object)} kept of {self.n_fluid_candidates} laid "
+            f"({self.n_fluid_in_walls} in or within d/2 of a wall, {self.n_fluid_merged} "
+            f"merged, {self.n_fluid_wrapped} wrapped); walls: {sum(self.wall_per_object)} "
+            f"({self.n_wall_duplicates} duplicates removed)"
+        )
+        return "; ".join([s, *self.messages])
+
+
+@dataclass(frozen=True)
+class ParticleSet:
+    """The generated particles as float64 numpy arrays (fluid first, then walls).
+
+    x: (N, D) [m]; u: (N, D) [m/s]; kind: (N,) int 0 fluid / 1 wall; normal: (Nw, D)
+    unit solid → fluid; dist: (Nw,) [m]; slip: (Nw,) 1.0 slip, 0.0 no-slip.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    kind: np.ndarray
+    normal: np.ndarray
+    dist: np.ndarray
+    slip: np.ndarray
+
+    @property
+    def n_fluid(self) -> int:
+        return int(np.sum(self.kind == 0))
+
+    @property
+    def n_wall(self) -> int:
+        return int(np.sum(self.kind == 1))
+
+
+# --------------------------------------------------------------------------- lattices
+
+
+def box_lattice(lo, hi, d: float) -> np.ndarray:
+    """Cell centres ``lo + (i + 0.5) d``, ``i < round((hi - lo) / d)`` per axis, (n, D)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    counts = np.rint((hi - lo) / d).astype(int)
+    axes = [lo[k] + (np.arange(counts[k]) + 0.5) * d for k in range(len(lo))]
+    grid = np.meshgrid(*axes, indexing="ij")
+    return np.stack([g.ravel() for g in grid], axis=1)
+
+
+def lattice_indices(lo, hi, d: float, origin) -> np.ndarray:
+    """Integer indices i (n, D) of the global lattice ``origin + (i + 0.5) d`` in [lo, hi].
+
+    Inclusive, with a tolerance of 1e-9 d on the bounds.
+    """
+    lo, hi, origin = (np.asarray(v, float) for v in (lo, hi, origin))
+    tol = _LATTICE_TOL * d
+    first = np.ceil((lo - tol - origin) / d - 0.5).astype(np.int64)
+    last = np.floor((hi + tol - origin) / d - 0.5).astype(np.int64)
+    if np.any(last < first):
+        return np.zeros((0, len(lo)), np.int64)
+    axes = [np.arange(first[k], last[k] + 1) for k in range(len(lo))]
+    grid = np.meshgrid(*axes, indexing="ij")
+    return np.stack([g.ravel() for g in grid], axis=1)
+
+
+def lattice_points(index: np.ndarray, d: float, origin) -> np.ndarray:
+    """Positions ``origin + (i + 0.5) d`` (n, D) [m] of lattice indices (n, D)."""
+    return np.asarray(origin, float) + (index + 0.5) * d
+
+
+def _chunked(fn, points: np.ndarray) -> np.ndarray:
+    """``fn(points)`` evaluated in chunks of rows (the geometry builds (n, m, D) arrays)."""
+    if len(points) <= _CHUNK:
+        return fn(points)
+    return np.concatenate([fn(points[i : i + _CHUNK]) for i in range(0, len(points), _CHUNK)])
+
+
+# --------------------------------------------------------------------------- fluid
+
+
+def fluid_points(spec: FluidSpec, d: float, origin) -> np.ndarray:
+    """The fluid lattice of one [[fluid]] object, (n, D) [m] (module docstring rules)."""
+    shape = spec.geometry()
+    if spec.shape == "box":
+        return box_lattice(shape.lo, shape.hi, d)
+    lo, hi = shape.bounds()
+    pts = lattice_points(lattice_indices(lo, hi, d, origin), d, origin)
+    return pts[_chunked(shape.contains, pts)]
+
+
+def near_or_in_solid(shape: geometry.Shape, points: np.ndarray, d: float) -> np.ndarray:
+    """(n,) bool: inside the wall solid, or closer than d/2 to its fluid-facing surface.
+
+    The solid of a Tank counts here as everything outside its inner box below the rim
+    (``Tank.contains`` without a thickness), so fluid laid outside a tank is dropped too.
+    """
+    inside = _chunked(shape.contains, points)
+    near = _chunked(shape.distance, points) < 0.5 * d * (1.0 - _LATTICE_TOL)
+    return inside | near
+
+
+def _new_points(
+    kept: list[np.ndarray], pts: np.ndarray, r: float, boxsize: np.ndarray | None
+) -> np.ndarray:
+    """(n,) bool: points of ``pts`` with no kept point closer than ``r``."""
+    if not kept or len(pts) == 0:
+        return np.ones(len(pts), dtype=bool)
+    tree = cKDTree(np.concatenate(kept), boxsize=boxsize)
+    dist, _ = tree.query(pts, k=1, distance_upper_bound=r)
+    return ~(dist < r)
+
+
+def _wrap(points: np.ndarray, lo: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """Positions relative to ``lo`` wrapped into [0, length) per axis."""
+    r = np.mod(points - lo, length)
+    return np.where(r >= length, r - length, r)
+
+
+# --------------------------------------------------------------------------- walls
+
+
+def _candidate_boxes(shape: geometry.Shape, depth: float) -> list[tuple[np.ndarray, ...]]:
+    """Boxes (lo, hi) covering the part of the solid within ``depth`` of its surface.
+
+    Slabs for tanks and boxes (so a large 3D tank does not lay its whole interior), the
+    bounding box for a polygon.
+    """
+    if isinstance(shape, geometry.Tank):
+        o_lo, o_hi = shape.bounds(depth)
+        boxes = []
+        for k in range(shape.dim):
+            lo, hi = o_lo.copy(), o_hi.copy()
+            hi[k] = shape.lo[k]
+            boxes.append((lo, hi))
+            if k < shape.dim - 1 or shape.lid:
+                lo, hi = o_lo.copy(), o_hi.copy()
+                lo[k] = shape.hi[k]
+                boxes.append((lo, hi))
+        return boxes
+    if isinstance(shape, geometry.Box):
+        boxes = []
+        for k in range(shape.dim):
+            lo, hi = shape.lo, shape.hi.copy()
+            hi[k] = min(shape.lo[k] + depth, shape.hi[k])
+            boxes.append((lo, hi))
+            lo, hi = shape.lo.copy(), shape.hi
+            lo[k] = max(shape.hi[k] - depth, shape.lo[k])
+            boxes.append((lo, hi))
+        return boxes
+    return [shape.bounds()]
+
+
+def wall_points(
+    shape: geometry.Shape, d: float, origin, layers: int = WALL_LAYERS
+) -> tuple[np.ndarray, ...]:
+    """Wall particles of one solid: lattice indices (n, D) int, x (n, D) [m], normal
+    (n, D) (unit, solid → fluid), dist (n,) [m]. Depth ``layers * d`` (METHOD.md §6)."""
+    depth = layers * d
+    idx = [lattice_indices(lo, hi, d, origin) for lo, hi in _candidate_boxes(shape, depth)]
+    idx = np.unique(np.concatenate(idx), axis=0)  # slabs overlap at edges and corners
+    x = lattice_points(idx, d, origin)
+    keep = _chunked(lambda p: shape.contains(p, depth), x)
+    idx, x = idx[keep], x[keep]
+    normal = _chunked(shape.normal, x)
+    dist = _chunked(shape.distance, x)
+    return idx, x, normal, dist
+
+
+def _dedupe_walls(idx: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Positions (into the concatenated wall arrays) to keep: one per lattice index, the
+    one with the smallest dist, in the original order."""
+    order = np.lexsort((dist,) + tuple(idx[:, k] for k in reversed(range(idx.shape[1]))))
+    _, first = np.unique(idx[order], axis=0, return_index=True)
+    return np.sort(order[first])
+
+
+# --------------------------------------------------------------------------- the scene
+
+
+def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
+    """Lay the fluid and wall particles of ``cfg`` (numpy, float64); see the module doc."""
+    d, dim = cfg.scene.dx, cfg.scene.dim
+    periodic = cfg.numerics.periodic
+    messages: list[str] = []
+    if periodic:
+        dom_lo, dom_hi = np.array(cfg.domain.min), np.array(cfg.domain.max)
+        length = dom_hi - dom_lo
+        cells = length / d
+        if np.any(np.abs(cells - np.rint(cells)) > 1e-6 * np.maximum(cells, 1.0)):
+            raise ConfigError(
+                cfg.source,
+                "domain",
+                f"the periodic box {list(length)} [m] "
+                f"must be a whole number of dx = {d!r} "
+                f"[m] long in every direction",
+            )
+        origin = dom_lo
+    else:
+        origin = np.zeros(dim)
+
+    walls = [w.geometry() for w in cfg.wall]
+    wall_data = [wall_points(shape, d, origin) for shape in walls]
+
+    # fluid: lay, drop near walls, wrap (periodic), merge coincident objects
+    kept: list[np.ndarray] = []
+    vel: list[np.ndarray] = []
+    n_cand = n_in_walls = n_merged = n_wrapped = 0
+    per_fluid = []
+    for i, spec in enumerate(cfg.fluid):
+        pts = fluid_points(spec, d, origin)
+        n_cand += len(pts)
+        if spec.shape == "box":
+            extent = np.array(spec.max) - np.array(spec.min)
+            if np.any(np.abs(np.rint(extent / d) * d - extent) > 1e-6 * d):
+                messages.append(
+                    f"fluid[{i}]: extent {list(extent)} is not a multiple of "
+                    f"dx = {d!r}; the lattice fills round(extent/dx) cells"
+                )
+        for shape in walls:
+            bad = near_or_in_solid(shape, pts, d)
+            n_in_walls += int(bad.sum())
+            pts = pts[~bad]
+        boxsize = None
+        if periodic:  # work relative to domain.min, wrapped into [0, length)
+            rel = _wrap(pts, dom_lo, length)
+            n_wrapped += int(np.sum(np.any(np.abs(rel + dom_lo - pts) > 1e-9 * d, axis=1)))
+            pts, boxsize = rel, length
+        new = _new_points(kept, pts, 0.5 * d * (1.0 - _LATTICE_TOL), boxsize)
+        n_merged += int(np.sum(~new))
+        pts = pts[new]
+        if len(pts) == 0:
+            messages.append(f"fluid[{i}] produced no particles at dx = {d!r}")
+        per_fluid.append(len(pts))
+        kept.append(pts)
+        vel.append(np.broadcast_to(np.array(spec.velocity, float), pts.shape))
+    x_fluid = np.concatenate(kept) + (dom_lo if periodic else 0.0)
+    u_fluid = np.concatenate(vel)
+    if len(x_fluid) == 0:
+        raise ConfigError(
+            cfg.source,
+            "fluid",
+            f"no fluid particles at dx = {d!r} [m]: every fluid object is empty or inside a wall",
+        )
+    if periodic:
+        full = int(np.prod(np.rint(cells)))
+        if len(x_fluid) != full:
+            messages.append(
+                f"periodic box holds {len(x_fluid)} fluid particles, a full lattice would be {full}"
+            )
+
+    # walls: concatenate, dedupe shared lattice points (smaller dist wins)
+    if wall_data:
+        idx = np.concatenate([w[0] for w in wall_data])
+        xw = np.concatenate([w[1] for w in wall_data])
+        nw = np.concatenate([w[2] for w in wall_data])
+        dw = np.concatenate([w[3] for w in wall_data])
+        owner = np.concatenate([np.full(len(w[0]), k) for k, w in enumerate(wall_data)])
+        keep = _dedupe_walls(idx, dw)
+        n_dup = len(idx) - len(keep)
+        xw, nw, dw, owner = xw[keep], nw[keep], dw[keep], owner[keep]
+        sw = np.array([cfg.wall[k].slip for k in owner], float)
+        per_wall = tuple(int(np.sum(owner == k)) for k in range(len(wall_data)))
+    else:
+        xw, nw = np.zeros((0, dim)), np.zeros((0, dim))
+        dw, sw, n_dup, per_wall = np.zeros(0), np.zeros(0), 0, ()
+
+    particles = ParticleSet(
+        x=np.concatenate([x_fluid, xw]),
+        u=np.concatenate([u_fluid, np.zeros_like(xw)]),
+        kind=np.concatenate([np.zeros(len(x_fluid), np.int32), np.ones(len(xw), np.int32)]),
+        normal=nw,
+        dist=dw,
+        slip=sw,
+    )
+    notes = SceneNotes(
+        n_fluid_candidates=n_cand,
+        n_fluid_in_walls=n_in_walls,
+        n_fluid_merged=n_merged,
+        n_fluid_wrapped=n_wrapped,
+        n_wall_duplicates=n_dup,
+        fluid_per_object=tuple(per_fluid),
+        wall_per_object=per_wall,
+        messages=tuple(messages),
+    )
+    return particles, notes
+
+
+def _dtype(cfg: SceneConfig):
+    """The jnp dtype of ``scene.dtype``; float64 needs ``jax_enable_x64`` (not set here)."""
+    if cfg.scene.dtype == "float64" and not jax.config.read("jax_enable_x64"):
+        raise ConfigError(
+            cfg.source,
+            "scene.dtype",
+            "'float64' needs jax_enable_x64: call jax.config.update("
+            "'jax_enable_x64', True) before building the scene, or set "
+            "scene.dtype = 'float32'",
+        )
+    return jnp.float64 if cfg.scene.dtype == "float64" else jnp.float32
+
+
+def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
+    """The static :class:`SceneFacts` of the generated particles (module docstring)."""
+    d = cfg.scene.dx
+    if cfg.numerics.periodic:
+        origin = np.array(cfg.domain.min)
+        box = np.array(cfg.domain.max) - origin
+    else:
+        lo, hi = ps.x.min(axis=0), ps.x.max(axis=0)
+        origin = lo - MARGIN * d
+        box = (hi - lo) + 2 * MARGIN * d
+    return SceneFacts(
+        dim=cfg.scene.dim,
+        n_fluid=ps.n_fluid,
+        n_wall=ps.n_wall,
+        dx=float(d),
+        box=tuple(float(v) for v in box),
+        origin=tuple(float(v) for v in origin),
+        periodic=cfg.numerics.periodic,
+        free_surface=cfg.numerics.free_surface,
+        turbulence=cfg.physics.turbulence,
+        skin=float(cfg.numerics.skin * d),
+        cg_maxiter=int(cfg.numerics.cg_maxiter),
+    )
+
+
+def build_scene_with_notes(cfg: SceneConfig) -> tuple[Scene, SceneNotes]:
+    """:func:`build_scene`, also returning the :class:`SceneNotes` of the generation."""
+    dtype = _dtype(cfg)
+    ps, notes = generate(cfg)
+    facts = scene_facts(cfg, ps)
+    d, dim, rho = cfg.scene.dx, cfg.scene.dim, cfg.physics.rho
+    n = len(ps.x)
+    particles = Particles(
+        x=jnp.asarray(ps.x, dtype),
+        u=jnp.asarray(ps.u, dtype),
+        p=jnp.zeros(n, dtype),
+        mass=jnp.full(n, rho * d**dim, dtype),
+        t=jnp.zeros((), dtype),
+        step=jnp.zeros((), jnp.int32),
+    )
+    boundary = Boundary(
+        normal=jnp.asarray(ps.normal, dtype),
+        dist=jnp.asarray(ps.dist, dtype),
+        slip=jnp.asarray(ps.slip, dtype),
+    )
+    ph, nm = cfg.physics, cfg.numerics
+    params = make_params(
+        dim,
+        dt=cfg.scene.dt,
+        rho=ph.rho,
+        nu=ph.nu,
+        gravity=ph.gravity,
+        alpha_r=nm.alpha_r,
+        beta_n=nm.beta_n,
+        cs=ph.cs,
+        cg_rtol=nm.cg_rtol,
+        dtype=dtype,
+    )
+    scene = Scene(
+        facts=facts,
+        particles=particles,
+        boundary=boundary,
+        params=params,
+        kind=jnp.asarray(ps.kind, jnp.int32),
+        name=cfg.scene.name,
+    )
+    log.info("scene %s: %s", cfg.scene.name, notes.summary())
+    for message in notes.messages:
+        log.warning("scene %s: %s", cfg.scene.name, message)
+    return scene, notes
+
+
+def build_scene(cfg: SceneConfig) -> Scene:
+    """The initial :class:`Scene` of a validated config (fluid first, then walls).
+
+    Arrays are jnp in ``cfg.scene.dtype`` ('float64' needs ``jax_enable_x64``); what
+    was dropped or merged is logged at INFO (see :func:`build_scene_with_notes`).
+    """
+    return build_scene_with_notes(cfg)[0]

@@ -1,0 +1,195 @@
+"""Particle state, traced parameters and static scene facts (STYLE.md habit 2).
+
+Particle ordering, fixed for a run (all slices below are static):
+
+    [0, n_fluid)                         fluid particles (move)
+    [n_fluid, n_fluid + n_wall)          wall (ghost) particles, fixed
+    [.. , n_solid)                       thin-wall particles (thin-wall issue), fixed
+    markers (not in ``Particles``)       one virtual marker per wall/thin particle
+
+``Particles`` holds what changes every step; ``Boundary`` holds arrays that are fixed
+for a run but traced (normals, distances, slip flags); ``Params`` holds the float
+parameters a user may sweep or differentiate; ``SceneFacts`` holds what decides which
+code is compiled and is passed as a static (hashable) argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+
+def _pytree(cls):
+    """Register a frozen dataclass as a pytree; fields with ``static`` metadata are aux."""
+    fields = dataclasses.fields(cls)
+    meta = [f.name for f in fields if f.metadata.get("static", False)]
+    data = [f.name for f in fields if not f.metadata.get("static", False)]
+    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
+
+
+class _Replace:
+    def set(self, **kwargs):
+        """Return a copy with the given fields replaced (jax-md style)."""
+        return dataclasses.replace(self, **kwargs)
+
+
+@dataclass(frozen=True)
+class SceneFacts:
+    """Static, hashable facts of a scene: they select which terms are traced.
+
+    Attributes:
+      dim: spatial dimension D (2 or 3).
+      n_fluid, n_wall, n_thin: particle counts per kind (see module docstring).
+      dx: initial particle spacing d [m]; ``h = 1.2 d`` is the smoothing length hk.
+      box: size of the neighbour-search box per dimension [m]; the neighbour search
+        sees ``x - origin``, which lies in [0, box) for every particle at the start
+        (with a margin); the periodic length if ``periodic``.
+      origin: lower corner of that box in scene coordinates [m].
+      periodic: periodic in every direction (no walls then).
+      free_surface: run free-surface detection (METHOD.md §7) and the Dirichlet P = 0.
+      turbulence: Smagorinsky eddy viscosity (METHOD.md §1).
+      porous: porous terms (porous-media issue); False compiles none of them.
+      skin: neighbour-list skin ``dr_threshold`` [m].
+      cg_maxiter: CG iteration cap.
+    """
+
+    dim: int
+    n_fluid: int
+    n_wall: int
+    dx: float
+    box: tuple[float, ...]
+    origin: tuple[float, ...] = ()
+    n_thin: int = 0
+    periodic: bool = False
+    free_surface: bool = True
+    turbulence: bool = True
+    porous: bool = False
+    skin: float = 0.0
+    cg_maxiter: int = 1000
+
+    @property
+    def h(self) -> float:
+        """Smoothing length hk = 1.2 d (METHOD.md notation)."""
+        return 1.2 * self.dx
+
+    @property
+    def n_solid(self) -> int:
+        """Number of boundary particles (walls and thin walls)."""
+        return self.n_wall + self.n_thin
+
+    @property
+    def n_particles(self) -> int:
+        """Number of SPH particles (fluid + boundary), markers not counted."""
+        return self.n_fluid + self.n_solid
+
+    @property
+    def has_walls(self) -> bool:
+        return self.n_solid > 0
+
+
+@_pytree
+@dataclass(frozen=True)
+class Particles(_Replace):
+    """Dynamic particle state (arrays over all n_particles).
+
+    x: (N, D) positions [m]; u: (N, D) Darcy velocity UD [m/s] (for boundary particles
+    the velocity last imposed by their virtual markers); p: (N,) pressure [Pa];
+    mass: (N,) particle mass [kg] (rho_w d^D); t: () time [s]; step: () step count.
+    """
+
+    x: Array
+    u: Array
+    p: Array
+    mass: Array
+    t: Array
+    step: Array
+
+
+@_pytree
+@dataclass(frozen=True)
+class Boundary(_Replace):
+    """Fixed data of the n_solid boundary particles (METHOD.md §6).
+
+    normal: (Nb, D) unit normal pointing from the particle into the fluid;
+    dist: (Nb,) distance from the particle to the solid surface [m];
+    slip: (Nb,) 1.0 for a slip wall, 0.0 for no-slip.
+    The virtual marker sits at ``x + dist * normal`` on the surface.
+    """
+
+    normal: Array
+    dist: Array
+    slip: Array
+
+
+@_pytree
+@dataclass(frozen=True)
+class Params(_Replace):
+    """Traced float parameters (may be swept with vmap or differentiated).
+
+    dt [s]; rho: water density rho_w [kg/m^3]; nu: kinematic viscosity [m^2/s];
+    gravity: (D,) [m/s^2]; alpha_r: PPE relaxation (METHOD.md §5); beta_n: Neumann
+    coefficient (§5); cs: Smagorinsky constant (§1); cg_rtol: CG relative residual.
+    """
+
+    dt: Array
+    rho: Array
+    nu: Array
+    gravity: Array
+    alpha_r: Array
+    beta_n: Array
+    cs: Array
+    cg_rtol: Array
+
+
+def make_params(dim: int, *, dt: float, rho: float = 1000.0, nu: float = 1.0e-6,
+                gravity=None, alpha_r: float = 0.01, beta_n: float = 0.015,
+                cs: float = 0.2, cg_rtol: float = 1e-8, dtype=None) -> Params:
+    """Params with the thesis defaults (METHOD.md 'Parameter values of the thesis')."""
+    dtype = dtype or jnp.result_type(float)
+    if gravity is None:
+        gravity = [0.0] * (dim - 1) + [-9.81]
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return Params(dt=f(dt), rho=f(rho), nu=f(nu), gravity=f(gravity), alpha_r=f(alpha_r),
+                  beta_n=f(beta_n), cs=f(cs), cg_rtol=f(cg_rtol))
+
+
+@_pytree
+@dataclass(frozen=True)
+class StepStats(_Replace):
+    """What one step did, recorded as values in the scan output (STYLE.md habit 7).
+
+    cg_iters: CG iterations; cg_residual: final relative residual |b - A p| / |b|;
+    max_div: max |<div UD^{n+1}>| over interior fluid [1/s]; volume: particle-count
+    volume sum(m / rho_hat) over fluid [m^D]; max_speed: max |UD| / eps [m/s];
+    cfl: max_speed * dt / hk; n_surface: free-surface particles; rebuilt: 1 if the
+    neighbour list was rebuilt this step; overflow: neighbour buffer overflowed;
+    nonfinite: number of fluid particles with a non-finite x, u or p.
+    """
+
+    cg_iters: Array
+    cg_residual: Array
+    max_div: Array
+    volume: Array
+    max_speed: Array
+    cfl: Array
+    n_surface: Array
+    rebuilt: Array
+    overflow: Array
+    nonfinite: Array
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Everything a run starts from: facts (static) and initial arrays (traced)."""
+
+    facts: SceneFacts
+    particles: Particles
+    boundary: Boundary
+    params: Params
+    kind: Array = field(default=None)  # (N,) int: 0 fluid, 1 wall, 2 thin wall
+    name: str = "scene"

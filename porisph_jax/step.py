@@ -1,0 +1,175 @@
+"""One projection step of the stabilised ISPH (METHOD.md §4-7), composed from the modules.
+
+``make_step(facts)`` returns ``step(particles, nbrs, boundary, params) ->
+(particles, nbrs, StepStats)``. Which terms are traced is decided by the static
+``SceneFacts``: no free-surface code without a free surface, no turbulence code without
+turbulence, no wall code without walls, no porous code without porous media.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+
+from porisph_jax import boundary as bc
+from porisph_jax import free_surface, neighbors, operators, ppe
+from porisph_jax.state import Boundary, Params, Particles, SceneFacts, StepStats, _pytree
+
+Array = jax.Array
+
+
+@_pytree
+@dataclass(frozen=True)
+class Medium:
+    """Per-fluid-row medium coefficients (§1): porosity, Cr, and the drag a, b."""
+
+    eps: Array
+    cr: Array
+    a: Array
+    b: Array
+
+
+def open_water(n_fluid: int, dtype) -> Medium:
+    """eps = 1, Cr = 1, no drag: the medium of a scene without porous materials."""
+    one = jnp.ones((n_fluid,), dtype)
+    zero = jnp.zeros((n_fluid,), dtype)
+    return Medium(eps=one, cr=one, a=zero, b=zero)
+
+
+def _concat(fluid_values, boundary_values, facts: SceneFacts):
+    return jnp.concatenate([fluid_values, boundary_values]) if facts.has_walls else fluid_values
+
+
+def _boundary_zeros(facts: SceneFacts, like, trailing=()):
+    return jnp.zeros((facts.n_solid,) + trailing, like.dtype)
+
+
+def eddy_viscosity(u_int_rows, u_int_all, vol_all, pairs, params: Params, facts: SceneFacts):
+    """Smagorinsky nuT = (Cs Delta)^2 S, Delta = 2.4 d (§1, T2.7)."""
+    s2 = operators.strain_rate_sq(u_int_rows, u_int_all, vol_all, pairs)
+    s = jnp.sqrt(jnp.where(s2 > 0.0, s2, 0.0))
+    return (params.cs * 2.4 * facts.dx) ** 2 * s
+
+
+def make_step(facts: SceneFacts, medium_fn=None):
+    """Build the step function for a scene.
+
+    ``medium_fn(x, pairs, facts) -> Medium`` supplies porous coefficients; None means
+    open water (nothing porous is traced).
+    """
+    nf = facts.n_fluid
+
+    def step(particles: Particles, nbrs, boundary: Boundary, params: Params):
+        rho, dt = params.rho, params.dt
+        nbrs_new = nbrs.update(neighbors.union_positions(particles.x, boundary, facts))
+        rebuilt = jnp.any(nbrs_new.reference_position != nbrs.reference_position)
+        x = particles.x
+        pairs = neighbors.fluid_pairs(x, nbrs_new, facts)
+        x_f, u_f, p_f = x[:nf], particles.u[:nf], particles.p[:nf]
+        medium = (open_water(nf, x.dtype) if medium_fn is None
+                  else medium_fn(x, pairs, facts))
+        eps, cr = medium.eps, medium.cr
+        vol_f = particles.mass[:nf] / (eps * rho)
+        vol_all = _concat(vol_f, particles.mass[nf:] / rho, facts)
+        is_fluid_nbr = pairs.j < nf
+        mpairs = neighbors.marker_pairs(x, boundary, nbrs_new, facts) if facts.has_walls else None
+
+        def with_walls(v_f, rule=bc.wall_velocity):
+            """Fluid values plus boundary-particle values from the markers (§6)."""
+            if not facts.has_walls:
+                return v_f
+            v_all = _concat(v_f, _boundary_zeros(facts, v_f, v_f.shape[1:]), facts)
+            return _concat(v_f, rule(v_all, vol_all, mpairs, boundary), facts)
+
+        def extended(v_f):
+            return with_walls(v_f, lambda v, vol, mp, _: bc.wall_extension(v, vol, mp))
+
+        # Predictor (§4) with viscosity, Smagorinsky and (semi-implicit) drag.
+        u_all = with_walls(u_f)
+        eps_all = _concat(eps, jnp.ones((facts.n_solid,), x.dtype), facts)
+        nu_e = jnp.full((nf,), params.nu, x.dtype)
+        if facts.turbulence:
+            u_int = u_all / eps_all[:, None]
+            nu_e = nu_e + eddy_viscosity(u_int[:nf], u_int, vol_all, pairs, params, facts)
+        nu_e = nu_e / eps
+        nu_j = operators.gather(_concat(nu_e, _boundary_zeros(facts, nu_e), facts), pairs)
+        nu_pair = nu_e[:, None] + jnp.where(is_fluid_nbr, nu_j, nu_e[:, None])
+        visc = operators.viscous(u_f, u_all, nu_pair, vol_all, pairs)
+        speed_d = jnp.linalg.norm(u_f, axis=-1)
+        drag = (medium.a + medium.b * speed_d)[:, None] * u_f
+        force = params.gravity + visc - drag
+        scale = (eps * dt / cr)[:, None]
+        u_star = (u_f + scale * (params.gravity + visc)) / (
+            1.0 + scale * (medium.a + medium.b * speed_d)[:, None])
+
+        # Free surface (§7): Dirichlet rows.
+        if facts.free_surface:
+            surface = free_surface.detect(vol_all, pairs, eps, facts)
+        else:
+            surface = jnp.zeros((nf,), bool)
+        interior = ~surface
+
+        # Stabilised PPE (§5) with the Neumann wall condition.
+        u_star_all = extended(u_star)
+        div_star = operators.divergence(u_star, u_star_all, vol_all, pairs)
+        ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
+        src = ppe.source(div_star, ksum, cr, eps, rho, params.alpha_r, dt)
+        if facts.has_walls:
+            f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
+            f_marker = operators.shepard(f_all, vol_all, mpairs)
+            known = ppe.neumann_rhs(
+                x_f, x, vol_all, pairs, is_fluid_nbr,
+                _concat(jnp.zeros_like(u_f), boundary.normal, facts),
+                _concat(jnp.zeros_like(u_f), f_marker, facts), rho)
+            known = known - ppe.lagged_beta(p_f, vol_all, pairs, is_fluid_nbr, params.beta_n)
+        else:
+            known = jnp.zeros_like(src)
+        singular = not facts.has_walls and not facts.free_surface
+        system = ppe.build_system(vol_f, vol_all, pairs, interior, is_fluid_nbr,
+                                  params.beta_n, singular)
+        b = jnp.where(interior, -vol_f * (src - known), 0.0)
+        p_new, (iters, residual) = ppe.solve(system, b, jnp.where(interior, p_f, 0.0),
+                                             params.cg_rtol, facts.cg_maxiter)
+        if facts.has_walls:
+            p_all0 = _concat(p_new, _boundary_zeros(facts, p_new), facts)
+            p_wall = bc.wall_pressure(p_all0, x, f_marker, vol_all, mpairs, boundary, rho)
+            p_all = _concat(p_new, p_wall, facts)
+            u_wall = with_walls(u_star)[nf:]
+        else:
+            p_all = p_new
+            u_wall = particles.u[nf:]
+
+        # Corrector and position update (§4).
+        grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs)
+        u_new = u_star - scale * grad_p / rho
+        x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
+
+        u_new_all = extended(u_new)
+        div_new = operators.divergence(u_new, u_new_all, vol_all, pairs)
+        speed = jnp.linalg.norm(u_new, axis=-1) / eps
+        finite = (jnp.all(jnp.isfinite(x_new), axis=-1) & jnp.all(jnp.isfinite(u_new), axis=-1)
+                  & jnp.isfinite(p_new))
+        stats = StepStats(
+            cg_iters=iters,
+            cg_residual=residual,
+            max_div=jnp.max(jnp.where(interior, jnp.abs(div_new), 0.0)),
+            volume=jnp.sum(vol_f),
+            max_speed=jnp.max(speed),
+            cfl=jnp.max(speed) * dt / facts.h,
+            n_surface=jnp.sum(surface),
+            rebuilt=rebuilt,
+            overflow=neighbors.overflowed(nbrs_new),
+            nonfinite=jnp.sum(~finite),
+        )
+        new = particles.set(
+            x=jnp.concatenate([x_new, x[nf:]]),
+            u=_concat(u_new, u_wall, facts),
+            p=p_all,
+            t=particles.t + dt,
+            step=particles.step + 1,
+        )
+        return new, nbrs_new, stats
+
+    return step

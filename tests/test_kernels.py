@@ -1,0 +1,48 @@
+"""Kernel normalisation and gradient, 2D and 3D (issue: core solver, unit tests)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from porisph_jax import kernels
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_normalisation_integral_is_one(dim):
+    # Integral of W over R^D by the radial quadrature 2 pi r dr (2D) / 4 pi r^2 dr (3D).
+    h = 0.7
+    r = np.linspace(0.0, 2.0 * h, 200001)
+    shell = 2 * np.pi * r if dim == 2 else 4 * np.pi * r**2
+    integral = np.trapezoid(np.asarray(kernels.w(jnp.asarray(r), h, dim)) * shell, r)
+    assert abs(integral - 1.0) < 1e-8
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_compact_support_and_continuity(dim):
+    h = 1.0
+    r = jnp.array([1.0 - 1e-12, 1.0 + 1e-12, 2.0, 2.5])
+    values = kernels.w(r, h, dim)
+    assert abs(values[0] - values[1]) < 1e-9
+    assert values[2] == 0.0 and values[3] == 0.0
+    d = kernels.dw_dr(r, h, dim)
+    assert abs(d[0] - d[1]) < 1e-9
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_gradient_matches_autodiff(dim):
+    h = 0.5
+    key = jax.random.PRNGKey(dim)
+    rij = jax.random.uniform(key, (50, dim), minval=-0.6, maxval=0.6)
+    r = jnp.linalg.norm(rij, axis=-1)
+    analytic = kernels.grad_w(rij, r, h, dim)
+    auto = jax.vmap(jax.grad(lambda v: kernels.w(jnp.linalg.norm(v), h, dim)))(rij)
+    np.testing.assert_allclose(analytic, auto, rtol=1e-10, atol=1e-12)
+
+
+def test_gradient_safe_at_zero():
+    rij = jnp.zeros((1, 2))
+    g = kernels.grad_w(rij, jnp.zeros(1), 1.0, 2)
+    assert np.all(g == 0.0)
+    jac = jax.jacfwd(lambda v: kernels.grad_w(v, jnp.linalg.norm(v, axis=-1), 1.0, 2))(rij)
+    assert np.all(np.isfinite(jac))

@@ -1,0 +1,244 @@
+"""Particle generation: counts, placement, wall normals/distances, facts and dtypes."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from porisph_jax.config import ConfigError, parse_config
+from porisph_jax.geometry import Polygon, Tank
+from porisph_jax.scene import box_lattice, build_scene, build_scene_with_notes
+from porisph_jax.state import Scene
+
+D = 0.01
+
+
+def config(fluid, wall=(), dim=2, **sections):
+    raw = {
+        "scene": {"name": "test", "dim": dim, "dx": D, **sections.pop("scene", {})},
+        "fluid": list(fluid),
+        "wall": list(wall),
+        **sections,
+    }
+    return parse_config(raw)
+
+
+def box(lo, hi, **kw):
+    return {"shape": "box", "min": list(lo), "max": list(hi), **kw}
+
+
+def tank(lo, hi, **kw):
+    return {"shape": "tank", "min": list(lo), "max": list(hi), **kw}
+
+
+def split(scene):
+    """numpy fluid x, wall x, normal, dist."""
+    nf = scene.facts.n_fluid
+    x = np.asarray(scene.particles.x)
+    return (x[:nf], x[nf:], np.asarray(scene.boundary.normal), np.asarray(scene.boundary.dist))
+
+
+@pytest.fixture(scope="module")
+def hydrostatic():
+    cfg = config(
+        [box((0, 0), (1.0, 0.5))],
+        [tank((0, 0), (1.0, 0.8))],
+        physics={"nu": 1e-6},
+        numerics={"skin": 0.5, "cg_maxiter": 77},
+    )
+    return cfg, *build_scene_with_notes(cfg)
+
+
+def test_box_lattice_exact_count():
+    pts = box_lattice((0.0, 0.0), (1.0, 0.5), D)
+    assert pts.shape == (5000, 2)
+    np.testing.assert_allclose(pts.min(0), [0.005, 0.005])
+    np.testing.assert_allclose(pts.max(0), [0.995, 0.495])
+
+
+def test_hydrostatic_counts(hydrostatic):
+    cfg, scene, notes = hydrostatic
+    assert isinstance(scene, Scene) and scene.name == "test"
+    # U-shaped shell, 3 layers: two side walls 3 x 80 (0 < z < 0.8), the floor
+    # 3 x 100 (0 < x < 1), and the two 3 x 3 corner blocks below the side walls
+    assert scene.facts.n_fluid == 5000
+    assert scene.facts.n_wall == 2 * 3 * 80 + 3 * 100 + 2 * 3 * 3 == 798
+    assert notes.n_fluid_in_walls == 0 and notes.wall_per_object == (798,)
+    kind = np.asarray(scene.kind)
+    assert kind.dtype == np.int32
+    np.testing.assert_array_equal(kind, [0] * 5000 + [1] * 798)  # fluid first, then walls
+
+
+def test_hydrostatic_arrays(hydrostatic):
+    cfg, scene, _ = hydrostatic
+    p, n = scene.particles, 5798
+    assert p.x.shape == (n, 2) and p.u.shape == (n, 2) and p.p.shape == (n,)
+    assert p.x.dtype == jnp.float64 and scene.boundary.normal.dtype == jnp.float64
+    np.testing.assert_allclose(p.mass, 1000.0 * D**2)
+    assert float(jnp.abs(p.u).max()) == 0.0 and float(jnp.abs(p.p).max()) == 0.0
+    assert float(p.t) == 0.0 and int(p.step) == 0 and p.step.dtype == jnp.int32
+    np.testing.assert_array_equal(scene.boundary.slip, 0.0)  # no-slip by default
+    pr = scene.params
+    assert float(pr.dt) == 1e-3 and float(pr.rho) == 1000.0 and float(pr.nu) == 1e-6
+    np.testing.assert_allclose(pr.gravity, [0.0, -9.81])
+    assert float(pr.alpha_r) == 0.01 and float(pr.beta_n) == 0.015 and float(pr.cs) == 0.2
+
+
+def test_hydrostatic_facts(hydrostatic):
+    _, scene, _ = hydrostatic
+    f = scene.facts
+    assert (f.dim, f.n_thin, f.dx, f.cg_maxiter) == (2, 0, D, 77)
+    assert f.skin == pytest.approx(0.5 * D) and not f.periodic and f.free_surface
+    # particles span x in [-0.025, 1.025], z in [-0.025, 0.795]; margin 4 d
+    np.testing.assert_allclose(f.origin, (-0.065, -0.065), atol=1e-12)
+    np.testing.assert_allclose(f.box, (1.05 + 0.08, 0.82 + 0.08), atol=1e-12)
+    assert all(type(v) is float for v in f.origin + f.box)
+    hash(f)  # static argument
+
+
+def test_no_fluid_in_walls(hydrostatic):
+    _, scene, _ = hydrostatic
+    xf, _, _, _ = split(scene)
+    t = Tank((0.0, 0.0), (1.0, 0.8))
+    assert not t.contains(xf, thickness=3 * D).any()
+    assert t.distance(xf).min() >= 0.5 * D - 1e-12
+
+
+def test_wall_markers_on_tank_surface(hydrostatic):
+    _, scene, _ = hydrostatic
+    _, xw, nw, dw = split(scene)
+    np.testing.assert_allclose(np.linalg.norm(nw, axis=1), 1.0, rtol=1e-14)
+    marker = xw + dw[:, None] * nw
+    on_side = (np.isclose(marker[:, 0], 0.0) | np.isclose(marker[:, 0], 1.0)) & (
+        (marker[:, 1] >= -1e-12) & (marker[:, 1] <= 0.8)
+    )
+    on_floor = (
+        np.isclose(marker[:, 1], 0.0) & (marker[:, 0] >= -1e-12) & (marker[:, 0] <= 1 + 1e-12)
+    )
+    assert np.all(on_side | on_floor)
+    # three layers: distances 0.5, 1.5, 2.5 d except in the corners (to the corner point)
+    side = (xw[:, 0] < 0) & (xw[:, 1] > 0)
+    np.testing.assert_allclose(np.sort(np.unique(np.round(dw[side] / D, 9))), [0.5, 1.5, 2.5])
+    np.testing.assert_allclose(nw[side], np.tile([1.0, 0.0], (side.sum(), 1)))
+    corner = (xw[:, 0] < 0) & (xw[:, 1] < 0)
+    assert corner.sum() == 9
+    k = np.argmin(np.abs(xw[:, 0] + 0.005) + np.abs(xw[:, 1] + 0.005))  # (-d/2, -d/2)
+    np.testing.assert_allclose(nw[k], [2**-0.5, 2**-0.5])
+    np.testing.assert_allclose(dw[k], D / 2**0.5)
+
+
+def test_box_3d_counts():
+    cfg = config(
+        [box((0, 0, 0), (0.2, 0.1, 0.05), velocity=[0.1, 0.0, 0.0])],
+        [tank((0, 0, 0), (0.2, 0.1, 0.1), condition="slip")],
+        dim=3,
+    )
+    scene = build_scene(cfg)
+    assert scene.facts.n_fluid == 20 * 10 * 5
+    # the shell lattice: (20+6) x (10+6) x (10+3) minus the 20 x 10 x 10 inside
+    assert scene.facts.n_wall == 26 * 16 * 13 - 20 * 10 * 10 == 3408
+    np.testing.assert_allclose(scene.particles.mass, 1000.0 * D**3)
+    np.testing.assert_allclose(scene.particles.u[:1000], np.tile([0.1, 0, 0], (1000, 1)))
+    np.testing.assert_array_equal(scene.particles.u[1000:], 0.0)
+    np.testing.assert_array_equal(scene.boundary.slip, 1.0)
+    np.testing.assert_allclose(scene.params.gravity, [0.0, 0.0, -9.81])
+    _, xw, nw, dw = split(scene)
+    marker = xw + dw[:, None] * nw
+    assert Tank((0, 0, 0), (0.2, 0.1, 0.1)).distance(marker).max() < 1e-12
+    # the corner block below (x, y) = (0, 0): 27 particles with normals into the tank
+    corner = np.all(xw < 0, axis=1)
+    assert corner.sum() == 27 and np.all(nw[corner] > 0)
+
+
+def test_polygon_fluid_and_wall():
+    """Box water and a triangle of water over it, in a tank, around a caisson polygon."""
+    caisson = [[0.6, 0.0], [0.8, 0.0], [0.8, 0.2], [0.6, 0.2]]
+    triangle = [[0.0, 0.0], [0.4, 0.0], [0.0, 0.4]]
+    cfg = config(
+        [
+            box((0, 0), (1.0, 0.3)),
+            {"shape": "polygon", "vertices": triangle, "velocity": [0.1, 0.0]},
+        ],
+        [tank((0, 0), (1.0, 0.6)), {"shape": "polygon", "vertices": caisson, "condition": "slip"}],
+    )
+    scene, notes = build_scene_with_notes(cfg)
+    # box: 100 x 30 = 3000, minus the 20 x 20 inside the caisson; the triangle lays 820
+    # lattice points (i + j <= 39), of which those below z = 0.3 coincide with the box:
+    # 10 + 9 + ... + 1 = 55 remain above it
+    assert notes.n_fluid_candidates == 3000 + 820
+    assert notes.n_fluid_in_walls == 400 and notes.n_fluid_merged == 820 - 55
+    assert scene.facts.n_fluid == 2600 + 55
+    # tank: 2 x 3 x 63 + 3 x 100; caisson: 20 x 20 minus its 14 x 14 core
+    assert notes.wall_per_object == (2 * 3 * 63 + 3 * 100, 400 - 14 * 14)
+    assert scene.facts.n_wall == 678 + 204
+    xf, xw, nw, dw = split(scene)
+    u = np.asarray(scene.particles.u)
+    above = xf[:, 1] > 0.3
+    assert above.sum() == 55 and np.all(u[:2655][above] == [0.1, 0.0])
+    assert np.all(u[:2655][~above] == 0.0)  # merged points keep the box's velocity
+    slip = np.asarray(scene.boundary.slip)
+    assert slip.sum() == 204
+    poly = Polygon(caisson)
+    cw = slip == 1.0
+    assert poly.contains(xw[cw]).all()
+    marker = xw[cw] + dw[cw, None] * nw[cw]
+    assert poly.distance(marker).max() < 1e-12
+    assert not poly.contains(xf).any() and poly.distance(xf).min() >= 0.5 * D - 1e-12
+    k = np.argmin(np.abs(xw[:, 0] - 0.605) + np.abs(xw[:, 1] - 0.105))
+    np.testing.assert_allclose(nw[k], [-1.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(dw[k], 0.005)
+
+
+def test_overlapping_fluid_merged_and_wall_drop():
+    cfg = config(
+        [box((-0.1, 0), (0.5, 0.3)), box((0.2, 0), (0.7, 0.3))], [tank((0, 0), (1.0, 0.8))]
+    )
+    scene, notes = build_scene_with_notes(cfg)
+    assert notes.n_fluid_in_walls == 10 * 30  # the columns at x < 0 are in the wall
+    assert notes.n_fluid_merged == 30 * 30
+    assert scene.facts.n_fluid == 50 * 30 + 50 * 30 - 30 * 30
+
+
+def test_overlapping_walls_deduplicated():
+    """A box solid overlapping the tank's floor: shared lattice points are kept once."""
+    cfg = config(
+        [box((0, 0.1), (1.0, 0.3))], [tank((0, 0), (1.0, 0.8)), box((0.2, -0.02), (0.4, 0.05))]
+    )
+    scene, notes = build_scene_with_notes(cfg)
+    _, xw, _, dw = split(scene)
+    keys = np.round(xw / D - 0.5).astype(int)
+    assert len(np.unique(keys, axis=0)) == len(keys)
+    assert notes.n_wall_duplicates == 20 * 2  # z = -0.015, -0.005 rows under the box
+    k = np.argmin(np.abs(xw[:, 0] - 0.305) + np.abs(xw[:, 1] + 0.005))
+    assert dw[k] == pytest.approx(0.005)  # the tank's (smaller) distance wins
+
+
+def test_periodic_box():
+    cfg = config(
+        [box((0.1, 0.0), (0.3, 0.1), velocity=[1.0, 0.0])],
+        domain={"min": [0.0, 0.0], "max": [0.2, 0.1]},
+        numerics={"periodic": True, "free_surface": False},
+    )
+    scene, notes = build_scene_with_notes(cfg)
+    f = scene.facts
+    assert f.periodic and not f.free_surface and f.n_wall == 0
+    assert f.origin == (0.0, 0.0) and f.box == pytest.approx((0.2, 0.1))
+    assert f.n_fluid == 200 and notes.n_fluid_wrapped == 100 and not notes.messages
+    x = np.asarray(scene.particles.x)
+    assert x.min() >= 0.0 and np.all(x.max(0) < [0.2, 0.1])
+    assert scene.boundary.normal.shape == (0, 2) and scene.boundary.dist.shape == (0,)
+    bad = config(
+        [box((0, 0), (0.2, 0.1))],
+        domain={"min": [0, 0], "max": [0.205, 0.1]},
+        numerics={"periodic": True},
+    )
+    with pytest.raises(ConfigError, match="whole number of dx"):
+        build_scene(bad)
+
+
+def test_float32_and_empty_fluid():
+    cfg = config([box((0, 0), (0.1, 0.1))], scene={"dtype": "float32"})
+    scene = build_scene(cfg)
+    assert scene.particles.x.dtype == jnp.float32 and scene.params.dt.dtype == jnp.float32
+    inside = config([box((-0.02, 0.1), (-0.01, 0.2))], [tank((0, 0), (1, 1))])
+    with pytest.raises(ConfigError, match="no fluid particles"):
+        build_scene(inside)
