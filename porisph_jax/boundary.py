@@ -8,8 +8,30 @@ marker pairs of ``neighbors.marker_pairs``).
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
-from porisph_jax import operators
+from porisph_jax import kernels, operators
+
+
+def wet_kernel_sum(markers, x_solid, vol_solid, dim: int, h: float, ksum_ref: float):
+    """Kernel sum a marker would see with fluid all around it (numpy, at set-up).
+
+    s0 minus the boundary particles' share: s0 - sum_k V_k W(X_J - x_k), where the
+    boundary particles fill the solid side of every support (three layers). Markers,
+    (Nb, D); returns (Nb,).
+    """
+    from scipy.spatial import cKDTree
+
+    markers = np.asarray(markers, float)
+    x_solid = np.asarray(x_solid, float)
+    vol_solid = np.asarray(vol_solid, float)
+    tree = cKDTree(x_solid)
+    out = np.full(len(markers), ksum_ref)
+    for i, nbrs in enumerate(tree.query_ball_point(markers, kernels.SUPPORT * h)):
+        if nbrs:
+            r = np.linalg.norm(x_solid[nbrs] - markers[i], axis=1)
+            out[i] -= float(np.sum(vol_solid[nbrs] * kernels.w(r, h, dim)))
+    return np.maximum(out, 0.0)
 
 
 def _tangential(v, normal):
@@ -54,7 +76,12 @@ def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
     the normal to the marker by the Neumann gradient dP/dn = rho f . n. [beyond the
     thesis] The thesis takes the plain Shepard mean <P>_J, which is biased low by
     rho |g| times the mean height of the fluid neighbours above the marker (~ d); with
-    the offset a fluid at rest gets exactly hydrostatic wall pressures.
+    the offset a fluid at rest gets exactly hydrostatic wall pressures. The mean is
+    normalised by max(sum_i V_i W_Ji, wet_sum_J): a submerged marker gets its Shepard
+    value, one that sees less fluid than it would submerged (above or at the free
+    surface, where the rest of its support is air at P = 0) counts the air as P = 0.
+    Without that, wall particles above the water carry the pressure of the fluid
+    below them and push the fluid at the wall-surface corner.
     """
     x_wall = x_all[-boundary.dist.shape[0]:]
     fn = jnp.sum(force_marker * boundary.normal, axis=-1)
@@ -62,6 +89,6 @@ def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
                       boundary.normal[:, None, :])
     carried = operators.gather(p_all, mpairs) - rho * fn[:, None] * s
     weight = operators.gather(vol_all, mpairs) * mpairs.w
-    total = jnp.sum(weight, axis=1)
+    total = jnp.maximum(jnp.sum(weight, axis=1), boundary.wet_sum)
     has = total > 0.0
     return jnp.where(has, jnp.sum(weight * carried, axis=1) / jnp.where(has, total, 1.0), 0.0)

@@ -52,3 +52,18 @@ def detect(vol_all, pairs, eps_rows, facts):
     in_disc = ~near & (jnp.sum(to_scan**2, axis=-1) < big_h[:, None] ** 2)
     covered = jnp.any(pairs.valid & (in_cone | in_disc), axis=1)
     return (lam <= LAMBDA_SURFACE) | ((lam <= LAMBDA_INTERIOR) & ~covered)
+
+
+def mirrored_gradient(grad_rows, vol_all, pairs):
+    """Pressure gradient of free-surface particles: 2 (G . n) n, G the §3 sum (R, D).
+
+    [beyond the thesis] A free-surface particle (P_i = 0) has no neighbours on its air
+    side, so the §3 sum G = sum_j V_j (P_j + P_i) grad W_ij sees half a support and gives
+    half the hydrostatic gradient: the top layer falls at g/2 and sinks into the next.
+    Mirroring the fluid across the surface with P -> -P (the image that keeps P = 0 on
+    the surface) doubles the normal part of G and cancels its tangential part, which is
+    also what P = 0 along the surface demands. n is the outward normal of §7.
+    """
+    lmat = operators.correction_matrix(vol_all, pairs)
+    normal = outward_normal(lmat, vol_all, pairs, smallest_eigenvalue(lmat))
+    return 2.0 * jnp.sum(grad_rows * normal, axis=-1, keepdims=True) * normal

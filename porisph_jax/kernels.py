@@ -7,7 +7,10 @@ sigma_3 = 1 / (pi hk^3). The support radius is 2 hk = 2.4 d.
 
 from __future__ import annotations
 
+import functools
 import math
+
+import numpy as np
 
 import jax.numpy as jnp
 
@@ -23,12 +26,27 @@ def sigma(dim: int, h: float) -> float:
     raise ValueError(f"kernel: dimension must be 2 or 3, got {dim}")
 
 
+@functools.lru_cache(maxsize=None)
+def lattice_sum(dim: int, h_over_d: float = 1.2) -> float:
+    """sum_k d^D W(|k| d) over a square/cubic lattice of spacing d (all k, self included).
+
+    The kernel sum of a particle with a full support on the initial lattice: 0.99976 in
+    2D and 1.00081 in 3D for hk = 1.2 d. Used as the reference of the density
+    relaxation (``ppe.source``) so that the initial lattice is in equilibrium.
+    """
+    k = np.arange(-3, 4)
+    pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim)
+    r = np.linalg.norm(pts, axis=1)
+    return float(np.sum(w(r, h_over_d, dim)))
+
+
 def w(r, h: float, dim: int):
     """Kernel value W(r) [1/m^D] for distances r [m] (any shape)."""
+    xp = np if isinstance(r, np.ndarray) else jnp
     q = r / h
     inner = 1.0 - 1.5 * q**2 + 0.75 * q**3
-    outer = 0.25 * jnp.clip(2.0 - q, 0.0) ** 3
-    return sigma(dim, h) * jnp.where(q < 1.0, inner, outer)
+    outer = 0.25 * xp.maximum(2.0 - q, 0.0) ** 3
+    return sigma(dim, h) * xp.where(q < 1.0, inner, outer)
 
 
 def dw_dr(r, h: float, dim: int):

@@ -103,10 +103,22 @@ def lagged_beta(p_prev_rows, vol_all, pairs, is_fluid_nbr, beta_n):
     return jnp.sum(jnp.where(is_fluid_nbr, 0.0, c), axis=1) * p_prev_rows
 
 
-def source(div_star, ksum, cr, eps, rho, alpha_r, dt):
-    """Right-hand side of §5 before scaling: (Cr/eps)(rho/dt div + alpha_r rho_hat (1-sum)/dt^2)."""
+def source(div_star, ksum, cr, eps, rho, alpha_r, dt, ksum_ref, relax):
+    """Right-hand side of §5 before scaling (R,):
+
+        (Cr/eps) (rho/dt <div UD*> + alpha_r rho_hat (s0 - sum_j V_j W_ij) / dt^2)
+
+    [beyond the thesis] two refinements of the density-invariance term:
+    ``ksum_ref`` s0 is the kernel sum of the initial lattice (``kernels.lattice_sum``,
+    0.99976 in 2D) instead of 1, so that the initial state is at rest; and the term is
+    applied only where ``relax`` is True: rows with no free-surface particle in their
+    support. Near a free surface the kernel sum is short because the support is cut,
+    not because the fluid is expanded (1 - sum ~ 0.1 one layer below the surface, which
+    at alpha_r = 0.01, dt = 1 ms is a source 20 times rho g / d).
+    """
     rho_hat = eps * rho
-    return (cr / eps) * (rho / dt * div_star + alpha_r * rho_hat * (1.0 - ksum) / dt**2)
+    relaxation = jnp.where(relax, alpha_r * rho_hat * (ksum_ref - ksum) / dt**2, 0.0)
+    return (cr / eps) * (rho / dt * div_star + relaxation)
 
 
 def _project(x, singular):

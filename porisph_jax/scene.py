@@ -33,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-from porisph_jax import geometry
+from porisph_jax import boundary as bc
+from porisph_jax import geometry, kernels
 from porisph_jax.config import ConfigError, FluidSpec, SceneConfig
 from porisph_jax.state import Boundary, Particles, Scene, SceneFacts, make_params
 
@@ -404,10 +405,16 @@ def build_scene_with_notes(cfg: SceneConfig) -> tuple[Scene, SceneNotes]:
         t=jnp.zeros((), dtype),
         step=jnp.zeros((), jnp.int32),
     )
+    nf = facts.n_fluid
+    x_solid = np.asarray(ps.x)[nf:]
+    wet = bc.wet_kernel_sum(x_solid + ps.dist[:, None] * ps.normal, x_solid,
+                            np.full(len(x_solid), d**dim), dim, facts.h,
+                            kernels.lattice_sum(dim))
     boundary = Boundary(
         normal=jnp.asarray(ps.normal, dtype),
         dist=jnp.asarray(ps.dist, dtype),
         slip=jnp.asarray(ps.slip, dtype),
+        wet_sum=jnp.asarray(wet, dtype),
     )
     ph, nm = cfg.physics, cfg.numerics
     params = make_params(

@@ -117,13 +117,16 @@ class Boundary(_Replace):
 
     normal: (Nb, D) unit normal pointing from the particle into the fluid;
     dist: (Nb,) distance from the particle to the solid surface [m];
-    slip: (Nb,) 1.0 for a slip wall, 0.0 for no-slip.
+    slip: (Nb,) 1.0 for a slip wall, 0.0 for no-slip;
+    wet_sum: (Nb,) kernel sum sum_i V_i W(X_J - x_i) that a fully submerged marker sees
+    (``boundary.wet_kernel_sum``): 0.5 s0 on a flat wall, 0.25 s0 in a square corner.
     The virtual marker sits at ``x + dist * normal`` on the surface.
     """
 
     normal: Array
     dist: Array
     slip: Array
+    wet_sum: Array
 
 
 @_pytree

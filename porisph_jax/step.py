@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from porisph_jax import boundary as bc
-from porisph_jax import free_surface, neighbors, operators, ppe
+from porisph_jax import free_surface, kernels, neighbors, operators, ppe
 from porisph_jax.state import Boundary, Params, Particles, SceneFacts, StepStats, _pytree
 
 Array = jax.Array
@@ -115,7 +115,14 @@ def make_step(facts: SceneFacts, medium_fn=None):
         u_star_all = extended(u_star)
         div_star = operators.divergence(u_star, u_star_all, vol_all, pairs)
         ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
-        src = ppe.source(div_star, ksum, cr, eps, rho, params.alpha_r, dt)
+        if facts.free_surface:
+            surf_all = _concat(surface, jnp.zeros((facts.n_solid,), bool), facts)
+            near_surface = jnp.any(pairs.valid & operators.gather(surf_all, pairs), axis=1)
+            relax = interior & ~near_surface
+        else:
+            relax = jnp.ones((nf,), bool)
+        src = ppe.source(div_star, ksum, cr, eps, rho, params.alpha_r, dt,
+                         kernels.lattice_sum(facts.dim), relax)
         if facts.has_walls:
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
@@ -143,6 +150,9 @@ def make_step(facts: SceneFacts, medium_fn=None):
 
         # Corrector and position update (§4).
         grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs)
+        if facts.free_surface:
+            grad_p = jnp.where(surface[:, None],
+                               free_surface.mirrored_gradient(grad_p, vol_all, pairs), grad_p)
         u_new = u_star - scale * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
 
