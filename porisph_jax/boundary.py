@@ -48,20 +48,6 @@ def wall_velocity(u_all, vol_all, mpairs, boundary):
     return sign[:, None] * tangential
 
 
-def wall_extension(v_all, vol_all, mpairs):
-    """Boundary-particle value of a fluid field for the PPE divergence: the marker value.
-
-    [beyond the thesis] In ``<div UD*>`` the boundary particles carry the Shepard value
-    of UD* at their marker (normal component included), not the slip/no-slip velocity
-    of §6. With the Neumann condition of §5 (dP/dn = rho_w f . n) the wall flux is
-    already imposed through the pressure; giving the boundary particles zero normal
-    velocity as well counts the same flux twice, which at rest puts a spurious source
-    of size rho_w g / d into the first fluid layer (a tank at rest then starts to move).
-    The slip/no-slip velocities of ``wall_velocity`` are used for the viscous term.
-    """
-    return operators.shepard(v_all, vol_all, mpairs)
-
-
 def normal_offset(x_rows, x_boundary_nbr, normal_nbr):
     """s = n_j . (x_i - x_j): normal distance from boundary particle j up to fluid i."""
     return jnp.sum(normal_nbr * (x_rows - x_boundary_nbr), axis=-1)

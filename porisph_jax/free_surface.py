@@ -55,15 +55,21 @@ def detect(vol_all, pairs, eps_rows, facts):
 
 
 def mirrored_gradient(grad_rows, vol_all, pairs):
-    """Pressure gradient of free-surface particles: 2 (G . n) n, G the §3 sum (R, D).
+    """Pressure gradient of free-surface particles: (G . n) / max(n.L.n, 1/2) n (R, D).
 
     [beyond the thesis] A free-surface particle (P_i = 0) has no neighbours on its air
-    side, so the §3 sum G = sum_j V_j (P_j + P_i) grad W_ij sees half a support and gives
-    half the hydrostatic gradient: the top layer falls at g/2 and sinks into the next.
-    Mirroring the fluid across the surface with P -> -P (the image that keeps P = 0 on
-    the surface) doubles the normal part of G and cancels its tangential part, which is
-    also what P = 0 along the surface demands. n is the outward normal of §7.
+    side, so the §3 sum G = sum_j V_j (P_j + P_i) grad W_ij, which for a linear field is
+    L^T grad P, sees only the filled part of its support: under a flat surface n.L.n is
+    1/2 and the top layer feels half the hydrostatic gradient (it falls at g/2 and
+    sinks into the next layer). Dividing the normal part by n.L.n restores it (the image
+    P -> -P across the surface does the same); the tangential part is dropped, as P = 0
+    along the surface demands. The divisor is capped at 1/2 (at most the mirror image's
+    doubling) so that splashes with an almost empty support are not amplified; a film
+    on a wall, whose support the wall particles fill, keeps n.L.n ~ 1 and is not doubled.
+    n is the outward normal of §7.
     """
     lmat = operators.correction_matrix(vol_all, pairs)
     normal = outward_normal(lmat, vol_all, pairs, smallest_eigenvalue(lmat))
-    return 2.0 * jnp.sum(grad_rows * normal, axis=-1, keepdims=True) * normal
+    nln = jnp.einsum("ri,rij,rj->r", normal, lmat, normal)
+    scale = 1.0 / jnp.maximum(nln, 0.5)
+    return (jnp.sum(grad_rows * normal, axis=-1) * scale)[:, None] * normal

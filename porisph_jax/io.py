@@ -548,7 +548,7 @@ def read_frames(
 # --------------------------------------------------------------------------- summary.json
 
 
-def _jsonable(obj: Any, where: str = "summary") -> Any:
+def jsonable(obj: Any, where: str = "summary") -> Any:
     """Convert numpy/jax values, dataclasses, paths to JSON; non-finite floats to strings."""
     if obj is None or isinstance(obj, (bool, str)):
         return obj
@@ -564,20 +564,20 @@ def _jsonable(obj: Any, where: str = "summary") -> Any:
             return "inf" if v > 0 else "-inf"
         return v
     if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v, f"{where}.{k}") for k, v in obj.items()}
+        return {str(k): jsonable(v, f"{where}.{k}") for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
+        return [jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
     if isinstance(obj, os.PathLike):
         return os.fspath(obj)
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {
-            f.name: _jsonable(getattr(obj, f.name), f"{where}.{f.name}")
+            f.name: jsonable(getattr(obj, f.name), f"{where}.{f.name}")
             for f in dataclasses.fields(obj)
         }
     if isinstance(obj, np.ndarray) or hasattr(obj, "__array__"):
         arr = np.asarray(obj)
         if arr.dtype.kind in "biuf":
-            return _jsonable(arr.tolist(), where) if arr.ndim else _jsonable(arr.item(), where)
+            return jsonable(arr.tolist(), where) if arr.ndim else jsonable(arr.item(), where)
     raise TypeError(f"{where}: cannot write a {type(obj).__name__} to JSON")
 
 
@@ -590,7 +590,7 @@ def write_summary(
     objects, paths strings; NaN and +-inf become the strings "nan", "inf", "-inf" so the
     file stays valid JSON. Raises ``TypeError`` naming the key of a value it cannot convert.
     """
-    text = json.dumps(_jsonable(summary), indent=2, allow_nan=False) + "\n"
+    text = json.dumps(jsonable(summary), indent=2, allow_nan=False) + "\n"
     return atomic_write_text(Path(out_dir) / filename, text)
 
 

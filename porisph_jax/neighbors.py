@@ -43,6 +43,14 @@ def wrap(x, facts: SceneFacts):
     return origin + jnp.mod(x - origin, box)
 
 
+def inside_box(x, facts: SceneFacts):
+    """(n,) True for positions inside the neighbour-search box (always, if periodic)."""
+    if facts.periodic:
+        return jnp.ones(x.shape[:1], bool)
+    rel = x - jnp.asarray(facts.origin, x.dtype)
+    return jnp.all((rel >= 0.0) & (rel < jnp.asarray(facts.box, x.dtype)), axis=-1)
+
+
 def markers(x, boundary: Boundary, facts: SceneFacts):
     """Virtual marker positions X_J = x_j + d_j n_j of the boundary particles (§6)."""
     xb = x[facts.n_fluid:]

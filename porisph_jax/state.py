@@ -168,7 +168,9 @@ class StepStats(_Replace):
 
     cg_iters: CG iterations; cg_residual: final relative residual |b - A p| / |b|;
     max_div: max |<div UD^{n+1}>| over interior fluid [1/s]; volume: particle-count
-    volume sum(m / rho_hat) over fluid [m^D]; max_speed: max |UD| / eps [m/s];
+    volume sum(m / rho_hat) over the fluid inside the domain box [m^D] (particles that
+    left it are not counted); density_error: mean |sum_j V_j W_ij / s0 - 1| over the
+    rows away from the free surface (compression of the particle distribution); max_speed: max |UD| / eps [m/s];
     cfl: max_speed * dt / hk; n_surface: free-surface particles; rebuilt: 1 if the
     neighbour list was rebuilt this step; overflow: neighbour buffer overflowed;
     nonfinite: number of fluid particles with a non-finite x, u or p.
@@ -178,6 +180,7 @@ class StepStats(_Replace):
     cg_residual: Array
     max_div: Array
     volume: Array
+    density_error: Array
     max_speed: Array
     cfl: Array
     n_surface: Array

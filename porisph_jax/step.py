@@ -83,9 +83,6 @@ def make_step(facts: SceneFacts, medium_fn=None):
             v_all = _concat(v_f, _boundary_zeros(facts, v_f, v_f.shape[1:]), facts)
             return _concat(v_f, rule(v_all, vol_all, mpairs, boundary), facts)
 
-        def extended(v_f):
-            return with_walls(v_f, lambda v, vol, mp, _: bc.wall_extension(v, vol, mp))
-
         # Predictor (§4) with viscosity, Smagorinsky and (semi-implicit) drag.
         u_all = with_walls(u_f)
         eps_all = _concat(eps, jnp.ones((facts.n_solid,), x.dtype), facts)
@@ -112,7 +109,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         interior = ~surface
 
         # Stabilised PPE (§5) with the Neumann wall condition.
-        u_star_all = extended(u_star)
+        u_star_all = with_walls(u_star)
         div_star = operators.divergence(u_star, u_star_all, vol_all, pairs)
         ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
         if facts.free_surface:
@@ -121,8 +118,8 @@ def make_step(facts: SceneFacts, medium_fn=None):
             relax = interior & ~near_surface
         else:
             relax = jnp.ones((nf,), bool)
-        src = ppe.source(div_star, ksum, cr, eps, rho, params.alpha_r, dt,
-                         kernels.lattice_sum(facts.dim), relax)
+        ksum_ref = kernels.lattice_sum(facts.dim)
+        src = ppe.source(div_star, ksum, cr, eps, rho, params.alpha_r, dt, ksum_ref, relax)
         if facts.has_walls:
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
@@ -139,6 +136,13 @@ def make_step(facts: SceneFacts, medium_fn=None):
         b = jnp.where(interior, -vol_f * (src - known), 0.0)
         p_new, (iters, residual) = ppe.solve(system, b, jnp.where(interior, p_f, 0.0),
                                              params.cg_rtol, facts.cg_maxiter)
+        # [beyond the thesis] no tension under a free surface: negative pressures are set
+        # to 0 (as MPS and most free-surface ISPH codes do). A thin fast film over a wall
+        # (the dam-break surge tip), whose rows are nearly all Dirichlet, otherwise gets
+        # -1e5 Pa and its particles collapse into the wall. (Without a free surface the
+        # pressure level is arbitrary and nothing is clamped.)
+        if facts.free_surface:
+            p_new = jnp.maximum(p_new, 0.0)
         if facts.has_walls:
             p_all0 = _concat(p_new, _boundary_zeros(facts, p_new), facts)
             p_wall = bc.wall_pressure(p_all0, x, f_marker, vol_all, mpairs, boundary, rho)
@@ -156,7 +160,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         u_new = u_star - scale * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
 
-        u_new_all = extended(u_new)
+        u_new_all = with_walls(u_new)
         div_new = operators.divergence(u_new, u_new_all, vol_all, pairs)
         speed = jnp.linalg.norm(u_new, axis=-1) / eps
         finite = (jnp.all(jnp.isfinite(x_new), axis=-1) & jnp.all(jnp.isfinite(u_new), axis=-1)
@@ -165,7 +169,9 @@ def make_step(facts: SceneFacts, medium_fn=None):
             cg_iters=iters,
             cg_residual=residual,
             max_div=jnp.max(jnp.where(interior, jnp.abs(div_new), 0.0)),
-            volume=jnp.sum(vol_f),
+            volume=jnp.sum(jnp.where(neighbors.inside_box(x_new, facts), vol_f, 0.0)),
+            density_error=jnp.sum(jnp.where(relax, jnp.abs(ksum / ksum_ref - 1.0), 0.0))
+            / jnp.maximum(jnp.sum(relax), 1),
             max_speed=jnp.max(speed),
             cfl=jnp.max(speed) * dt / facts.h,
             n_surface=jnp.sum(surface),

@@ -1,0 +1,81 @@
+"""Bundled validation cases: ``porisph validate CASE``.
+
+Each case is a TOML config in this folder (its acceptance thresholds sit in its
+``[validation]`` table, next to a comment saying where they come from) and a Python
+function that runs it, compares with its reference and returns the result record:
+``case, dx, n_particles, steps, wall_s, compile_s, metrics{...}, thresholds{...},
+passed``. ``wall_s`` excludes compilation, which ``compile_s`` reports.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+from porisph_jax.config import load_config
+
+CASES = {
+    "hydrostatic": "porisph_jax.cases.hydrostatic",
+    "hydrostatic_3d": "porisph_jax.cases.hydrostatic",
+    "dam_break": "porisph_jax.cases.dam_break",
+}
+
+
+def config_path(name: str) -> Path:
+    """Path of a bundled case config."""
+    if name not in CASES:
+        raise KeyError(f"unknown validation case '{name}'; known cases: {', '.join(CASES)}")
+    return Path(str(resources.files(__package__).joinpath(f"{name}.toml")))
+
+
+def load_case(name: str):
+    return load_config(config_path(name))
+
+
+def reference_root() -> Path:
+    """The measured-data folder: $PORISPH_REFERENCE, else ../shared/reference of the repo.
+
+    Raises FileNotFoundError naming both places when neither exists.
+    """
+    env = os.environ.get("PORISPH_REFERENCE")
+    candidates = [Path(env)] if env else []
+    here = Path(__file__).resolve()
+    candidates += [p / "shared" / "reference" for p in here.parents]
+    candidates += [Path.cwd().parent / "shared" / "reference", Path.cwd() / "shared" / "reference"]
+    for c in candidates:
+        if c.is_dir():
+            return c
+    raise FileNotFoundError(
+        "reference data not found: set PORISPH_REFERENCE to the folder holding "
+        "dam_break/ and liu1999_porous_dam_break/ (the project's shared/reference)")
+
+
+def run_case(name: str, dx: float | None = None, progress: bool = True) -> dict:
+    """Run a bundled case (optionally at another d) and return its result record."""
+    import importlib
+
+    module = importlib.import_module(CASES[name])
+    return module.run(load_case(name), dx=dx, progress=progress)
+
+
+def record(cfg, scene, result, metrics: dict, thresholds: dict, checks: dict,
+           solver: dict) -> dict:
+    """The JSON record of a validation run."""
+    return {
+        "case": cfg.scene.name,
+        "dim": cfg.scene.dim,
+        "dx": cfg.scene.dx,
+        "dt": cfg.scene.dt,
+        "dtype": cfg.scene.dtype,
+        "n_particles": scene.facts.n_particles,
+        "n_fluid": scene.facts.n_fluid,
+        "steps": result.steps,
+        "wall_s": result.wall_s,
+        "compile_s": result.compile_s,
+        "metrics": metrics,
+        "thresholds": thresholds,
+        "checks": checks,
+        "passed": bool(all(checks.values())),
+        "solver": solver,
+    }

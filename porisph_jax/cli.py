@@ -1,0 +1,94 @@
+"""Command line: ``porisph run | validate``.
+
+    porisph run [CONFIG] [--out DIR] [--dx D] [--t-end T]
+    porisph validate CASE [--dx D] [--json FILE]
+    porisph table [--results DIR]
+
+Errors in the input (config keys, missing files) are reported as one clear line and
+exit code 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from porisph_jax.config import ConfigError, load_config
+
+DEFAULT_SCENE = "dam_break"
+
+
+def _run(args) -> int:
+    from porisph_jax import cases, job
+
+    path = Path(args.config) if args.config else cases.config_path(DEFAULT_SCENE)
+    cfg = job.with_resolution(load_config(path), args.dx, args.t_end)
+    out = Path(args.out) if args.out else Path("runs") / cfg.scene.name
+    print(f"porisph: running {cfg.scene.name} ({path}) -> {out}", file=sys.stderr)
+    summary = job.run_config(cfg, out, progress=not args.quiet)
+    solver = summary["solver"]
+    print(f"porisph: {summary['n_particles']} particles, {solver['steps']} steps, "
+          f"wall {summary['wall_s']:.1f} s (+ compile {summary['compile_s']:.1f} s), "
+          f"median CG {solver['cg_iters_median']:.0f} it; output in {out}", file=sys.stderr)
+    return 0
+
+
+def _validate(args) -> int:
+    from porisph_jax import cases, io
+
+    if args.case not in cases.CASES:
+        print(f"porisph: unknown case '{args.case}'; known: {', '.join(cases.CASES)}",
+              file=sys.stderr)
+        return 2
+    res = cases.run_case(args.case, dx=args.dx, progress=not args.quiet)
+    text = json.dumps(io.jsonable(res), indent=2)
+    if args.json:
+        io.atomic_write_text(args.json, text)
+    metrics = ", ".join(f"{k} {v:.4g}" for k, v in res["metrics"].items()
+                        if isinstance(v, float))
+    print(f"porisph validate {args.case}: {'PASSED' if res['passed'] else 'FAILED'} "
+          f"(dx {res['dx']}, {res['n_particles']} particles, {res['steps']} steps, "
+          f"wall {res['wall_s']:.1f} s, compile {res['compile_s']:.1f} s): {metrics}")
+    return 0 if res["passed"] else 1
+
+
+def _table(args) -> int:
+    from porisph_jax import report
+
+    print(report.write(args.results, args.docs, args.readme), end="")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="porisph", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scene (default: the bundled default scene)")
+    run.add_argument("config", nargs="?", help="scene TOML file")
+    run.add_argument("--out", help="output folder (default runs/<scene name>)")
+    run.add_argument("--dx", type=float, help="particle spacing d [m] (dt scales with it)")
+    run.add_argument("--t-end", type=float, help="end time [s]")
+    run.add_argument("--quiet", action="store_true", help="no progress line")
+    val = sub.add_parser("validate", help="run a bundled validation case")
+    val.add_argument("case", help="case name")
+    val.add_argument("--dx", type=float, help="particle spacing d [m] (dt scales with it)")
+    val.add_argument("--json", help="write the result record to this file")
+    val.add_argument("--quiet", action="store_true")
+    tab = sub.add_parser("table", help="render the validation table from result records")
+    tab.add_argument("--results", default="benchmarks/results")
+    tab.add_argument("--docs", default="docs/validation.md")
+    tab.add_argument("--readme", default="README.md")
+    args = parser.parse_args(argv)
+    try:
+        return {"run": _run, "validate": _validate, "table": _table}[args.command](args)
+    except ConfigError as err:
+        print(f"porisph: {err}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as err:
+        print(f"porisph: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""The driver ``simulate.run``: chunks, statistics, neighbour reallocation, failures.
+
+A tiny tank (d = 2 cm, 25 fluid particles in a 30 x 20 cm tank, dt = 1 ms); the fluid
+starts moving at 0.5 m/s so that the neighbour list is rebuilt within a few chunks.
+Every ``run`` compiles its chunk (a few seconds), so the runs are shared by the tests.
+"""
+
+import dataclasses
+import re
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from porisph_jax import config, simulate
+from porisph_jax.scene import build_scene
+from porisph_jax.state import StepStats
+
+DT = 1e-3
+
+
+def _scene(velocity=(0.5, 0.0)):
+    raw = {
+        "scene": {"name": "sim", "dim": 2, "dx": 0.02, "dt": DT, "t_end": 1.0},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.1, 0.1],
+                   "velocity": list(velocity)}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.2]}],
+    }
+    return build_scene(config.parse_config(raw))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return _scene()
+
+
+@pytest.fixture(scope="module")
+def default_run(scene):
+    seen = []
+
+    def observer(particles, stats):
+        seen.append((int(particles.step), None if stats is None else len(stats.rebuilt)))
+
+    result = simulate.run(scene, 0.03, chunk_steps=10, observers=[observer])
+    return result, seen
+
+
+def test_run_result_fields(scene, default_run):
+    result, _ = default_run
+    assert isinstance(result, simulate.RunResult)
+    assert result.steps == 30
+    assert int(result.particles.step) == 30
+    assert float(result.particles.t) == pytest.approx(30 * DT, rel=1e-12)
+    assert result.compile_s > 0.0 and result.wall_s > 0.0
+    assert len(result.chunk_times) == 3 and all(t > 0 for t in result.chunk_times)
+    assert result.wall_s == pytest.approx(sum(result.chunk_times))
+    assert result.reallocations == 0
+    assert result.particles.x.shape == scene.particles.x.shape
+    # boundary particles never move
+    nf = scene.facts.n_fluid
+    np.testing.assert_array_equal(result.particles.x[nf:], scene.particles.x[nf:])
+
+
+def test_stats_have_one_entry_per_step(default_run):
+    result, _ = default_run
+    names = {f.name for f in dataclasses.fields(StepStats)}
+    assert set(result.stats) == names
+    for name, values in result.stats.items():
+        assert values.shape == (result.steps,), name
+        assert np.all(np.isfinite(values.astype(float))), name
+    assert np.all(result.stats["nonfinite"] == 0)
+    assert np.all(result.stats["cg_residual"] <= 1e-8)
+    assert not result.stats["overflow"].any()
+
+
+def test_rebuilds_are_counted(default_run):
+    result, _ = default_run
+    rebuilt = result.stats["rebuilt"]
+    assert result.rebuilds == int(np.sum(rebuilt))
+    # 0.5 m/s against a skin of d/2 = 1 cm (rebuild after 5 mm): a few rebuilds in 30 ms
+    assert 1 <= result.rebuilds < 30
+    assert not rebuilt[0]  # the list was just allocated
+
+
+def test_observers_see_the_initial_state_and_every_chunk(default_run):
+    _, seen = default_run
+    assert seen == [(0, None), (10, 10), (20, 10), (30, 10)]
+
+
+def test_tight_capacity_reallocates_and_finishes(scene, default_run):
+    # capacity exactly the initial maximum: the first moved lattice overflows it; the
+    # chunk is redone with a bigger buffer and the run still ends where it should
+    result = simulate.run(scene, 0.03, chunk_steps=10, capacity_multiplier=1.0)
+    assert result.reallocations >= 1
+    assert result.steps == 30 and int(result.particles.step) == 30
+    assert len(result.chunk_times) == 3  # redone chunks are not counted twice
+    assert not result.stats["overflow"].any()
+    # the redone chunks give the same answer as the run with room to spare
+    reference, _ = default_run
+    np.testing.assert_allclose(result.particles.x, reference.particles.x, rtol=0, atol=1e-12)
+
+
+def _message_parts(message):
+    m = re.search(r"step (\d+).*field '(\w+)' of fluid particle (\d+).*\(step (\d+)\)",
+                  message)
+    assert m, message
+    return int(m.group(1)), m.group(2), int(m.group(3)), int(m.group(4))
+
+
+def test_nan_in_a_fluid_velocity_raises_simulation_error(scene):
+    bad = dataclasses.replace(
+        scene, particles=scene.particles.set(u=scene.particles.u.at[7, 0].set(jnp.nan)))
+    with pytest.raises(simulate.SimulationError) as info:
+        simulate.run(bad, 0.01, chunk_steps=5)
+    step, field, particle, kept = _message_parts(str(info.value))
+    assert step == 1 and kept == 0
+    assert field in ("x", "u", "p") and 0 <= particle < scene.facts.n_fluid
+    last = info.value.last_good
+    assert last is not None and int(last.step) == 0
+    # the kept state is the one handed in (with its NaN): the run does not check it
+    assert np.isnan(np.asarray(last.u[7, 0]))
+    np.testing.assert_array_equal(np.asarray(last.x), np.asarray(scene.particles.x))
+
+
+def test_absurd_time_step_raises_with_a_finite_last_good_state(scene):
+    # dt = 1e153 s: the free fall x ~ g dt^2 n^2 / 2 overflows float64 after a few
+    # steps; the failure is found between chunks and the last good chunk is kept
+    huge = dataclasses.replace(scene, params=scene.params.set(dt=jnp.asarray(1e153)))
+    with pytest.raises(simulate.SimulationError) as info:
+        simulate.run(huge, 40 * 1e153, chunk_steps=2)
+    step, field, particle, kept = _message_parts(str(info.value))
+    last = info.value.last_good
+    assert kept == int(last.step) and kept >= 2 and kept % 2 == 0
+    assert kept < step <= kept + 2
+    assert field in ("x", "u", "p") and 0 <= particle < scene.facts.n_fluid
+    for name in ("x", "u", "p"):
+        assert np.all(np.isfinite(np.asarray(getattr(last, name)))), name

@@ -1,0 +1,153 @@
+"""One projection step (``step.make_step``): only what the scene needs is traced, and a
+block of water at rest stays at rest.
+
+"Only what the scene needs" (STYLE.md habit 2) is checked on the jaxpr of the step: the
+eigenvalue of §7 (an ``eigh`` primitive) only with a free surface, fewer equations
+without turbulence, no marker gathers without walls. Equations are counted recursively
+through the sub-jaxprs (``while`` of the CG, ``custom_linear_solve``, ``pjit`` ...).
+"""
+
+from collections import Counter
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.extend import core as jex
+
+from porisph_jax import config, neighbors
+from porisph_jax.scene import build_scene
+from porisph_jax.step import make_step
+
+D = 0.02
+
+
+def _scene(*, walls=True, free_surface=True, turbulence=True, periodic=False, depth=0.1):
+    raw = {
+        "scene": {"name": "step", "dim": 2, "dx": D, "dt": 1e-3},
+        "physics": {"turbulence": turbulence},
+        "numerics": {"free_surface": free_surface, "periodic": periodic},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, depth]}],
+    }
+    if walls:
+        raw["wall"] = [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.16]}]
+    if periodic:
+        raw["domain"] = {"min": [0.0, 0.0], "max": [0.2, depth]}
+    return build_scene(config.parse_config(raw))
+
+
+def _nbrs(scene):
+    facts = scene.facts
+    return neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(scene.particles.x, scene.boundary, facts))
+
+
+def _sub_jaxprs(params):
+    for value in params.values():
+        for v in value if isinstance(value, (list, tuple)) else (value,):
+            if isinstance(v, jex.ClosedJaxpr):
+                yield v.jaxpr
+            elif isinstance(v, jex.Jaxpr):
+                yield v
+
+
+def primitive_counts(jaxpr, counts=None) -> Counter:
+    """Primitive name -> number of equations, through every sub-jaxpr."""
+    counts = Counter() if counts is None else counts
+    for eqn in jaxpr.eqns:
+        counts[eqn.primitive.name] += 1
+        for sub in _sub_jaxprs(eqn.params):
+            primitive_counts(sub, counts)
+    return counts
+
+
+_TRACES = {}
+
+
+def traced(**flags) -> Counter:
+    key = tuple(sorted(flags.items()))
+    if key not in _TRACES:
+        scene = _scene(**flags)
+        jaxpr = jax.make_jaxpr(make_step(scene.facts))(
+            scene.particles, _nbrs(scene), scene.boundary, scene.params)
+        _TRACES[key] = primitive_counts(jaxpr.jaxpr)
+    return _TRACES[key]
+
+
+def total(counts: Counter) -> int:
+    return sum(counts.values())
+
+
+def test_eigenvalue_only_with_a_free_surface():
+    with_surface = traced(free_surface=True)
+    without = traced(free_surface=False)
+    assert with_surface["eigh"] >= 1
+    assert without["eigh"] == 0
+    assert total(without) < total(with_surface)
+
+
+def test_turbulence_off_traces_fewer_equations():
+    on = traced(turbulence=True)
+    off = traced(turbulence=False)
+    assert total(off) < total(on)
+    assert off["sqrt"] < on["sqrt"]  # the strain rate magnitude S = sqrt(S^2)
+    assert on["eigh"] == off["eigh"]  # nothing else changes
+
+
+def test_no_walls_traces_no_marker_gathers():
+    # the same flags with and without walls: the periodic box has no marker pairs, no
+    # wall velocity/pressure interpolation, hence fewer gathers
+    periodic = traced(walls=False, periodic=True, free_surface=False)
+    tank = traced(walls=True, free_surface=False)
+    assert periodic["gather"] < tank["gather"]
+    assert total(periodic) < total(tank)
+    assert periodic["eigh"] == 0
+
+
+@pytest.fixture(scope="module")
+def at_rest():
+    scene = _scene(walls=True, free_surface=True, turbulence=True, depth=0.1)
+    step = jax.jit(make_step(scene.facts))
+    nbrs = _nbrs(scene)
+    new, new_nbrs, stats = step(scene.particles, nbrs, scene.boundary, scene.params)
+    return scene, new, new_nbrs, jax.tree_util.tree_map(np.asarray, stats)
+
+
+def test_one_step_of_water_at_rest_stays_at_rest(at_rest):
+    scene, new, _, stats = at_rest
+    nf = scene.facts.n_fluid
+    assert nf == 50
+    speed = np.linalg.norm(np.asarray(new.u[:nf]), axis=1)
+    assert speed.max() < 1e-2
+    np.testing.assert_allclose(float(stats.max_speed), speed.max(), rtol=1e-12)
+    # positions moved by dt u only, walls fixed
+    dx = np.asarray(new.x) - np.asarray(scene.particles.x)
+    assert np.max(np.abs(dx[:nf])) < 1e-2 * 1e-3 * 1.0001
+    assert np.all(dx[nf:] == 0.0)
+    assert float(new.t) == pytest.approx(1e-3) and int(new.step) == 1
+
+
+def test_one_step_pressure_is_about_hydrostatic(at_rest):
+    scene, new, _, _ = at_rest
+    nf = scene.facts.n_fluid
+    x = np.asarray(scene.particles.x[:nf])
+    p = np.asarray(new.p[:nf])
+    top = x[:, 1].max()
+    hydro = 1000.0 * 9.81 * (top - x[:, 1])  # P = 0 on the top layer (Dirichlet)
+    assert np.all(p[np.isclose(x[:, 1], top)] == 0.0)
+    bottom = np.isclose(x[:, 1], x[:, 1].min())
+    np.testing.assert_allclose(p[bottom], hydro[bottom], rtol=0.15)
+
+
+def test_one_step_stats_are_finite_and_sensible(at_rest):
+    scene, _, new_nbrs, stats = at_rest
+    for name, value in vars(stats).items():
+        assert np.all(np.isfinite(np.asarray(value, float))), name
+    assert int(stats.nonfinite) == 0
+    assert not bool(stats.overflow) and not bool(neighbors.overflowed(new_nbrs))
+    assert int(stats.n_surface) == 10  # the top layer of a 10 x 5 block
+    assert float(stats.cg_residual) <= float(scene.params.cg_rtol)
+    assert 0 < int(stats.cg_iters) < scene.facts.cg_maxiter
+    assert float(stats.volume) == pytest.approx(50 * D**2, rel=1e-12)
+    assert float(stats.cfl) < 1e-3
+    assert not bool(stats.rebuilt)
