@@ -48,6 +48,26 @@ def wall_velocity(u_all, vol_all, mpairs, boundary):
     return sign[:, None] * tangential
 
 
+def wall_divergence_velocity(u_star_all, u_old_all, vol_all, mpairs, boundary):
+    """Boundary-particle velocity in the PPE divergence <div UD*> (Nb, D):
+
+        v_j = <UD*>_J - (<UD^n>_J . n_j) n_j
+
+    [beyond the thesis] With the Neumann condition of §5 (dP/dn = rho_w f . n) the
+    pressure already removes the part dt f . n of the normal velocity that the
+    predictor adds; what is left for the divergence to see is the normal velocity the
+    fluid had at step n. Giving the boundary particles the slip/no-slip velocity of §6
+    (zero normal velocity) counts the predictor's part twice: at rest a source
+    rho_w g / d sits in the first fluid layer, and the hydrostatic case at d = 10 mm
+    ends with a 1.7 % pressure error and particles at 6 % of sqrt(g H). Here, at rest,
+    v_j . n = UD* . n (no source), and impinging fluid has its normal velocity of step n
+    cancelled. The slip/no-slip velocities of ``wall_velocity`` serve the viscous term.
+    """
+    star = operators.shepard(u_star_all, vol_all, mpairs)
+    old = operators.shepard(u_old_all, vol_all, mpairs)
+    return star - jnp.sum(old * boundary.normal, axis=-1, keepdims=True) * boundary.normal
+
+
 def normal_offset(x_rows, x_boundary_nbr, normal_nbr):
     """s = n_j . (x_i - x_j): normal distance from boundary particle j up to fluid i."""
     return jnp.sum(normal_nbr * (x_rows - x_boundary_nbr), axis=-1)

@@ -109,7 +109,8 @@ def make_step(facts: SceneFacts, medium_fn=None):
         interior = ~surface
 
         # Stabilised PPE (§5) with the Neumann wall condition.
-        u_star_all = with_walls(u_star)
+        u_star_all = with_walls(u_star, lambda v, vol, mp, b: bc.wall_divergence_velocity(
+            v, u_all, vol, mp, b))
         div_star = operators.divergence(u_star, u_star_all, vol_all, pairs)
         ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
         if facts.free_surface:

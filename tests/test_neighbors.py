@@ -54,9 +54,15 @@ def brute_force(points, rows, cols, radius, facts):
     return out
 
 
+@jax.jit
+def update(nbrs, points):
+    """``nbrs.update(points)`` compiled (the buffer shape is static, as in the step)."""
+    return nbrs.update(points)
+
+
 def listed(idx, i, n_all):
-    row = np.asarray(idx[i])
-    return [int(j) for j in row if j < n_all]
+    """Indices listed in row i of a (numpy) neighbour buffer, padding dropped."""
+    return [int(j) for j in idx[i] if j < n_all]
 
 
 @pytest.fixture(scope="module")
@@ -97,9 +103,10 @@ def test_fluid_rows_match_brute_force(tank):
     rows = range(nf)
     with_skin = brute_force(points, rows, np.arange(npart), cutoff + facts.skin, facts)
     within = brute_force(points, rows, np.arange(npart), cutoff, facts)
+    idx = np.asarray(nbrs.idx)
     n_wall_pairs = 0
     for i in rows:
-        got = listed(nbrs.idx, i, n_all)
+        got = listed(idx, i, n_all)
         assert len(got) == len(set(got)), f"row {i}: duplicates"
         assert set(got) - {i} == with_skin[i], f"fluid row {i}"
         r = np.linalg.norm(points[got] - points[i], axis=1)
@@ -115,48 +122,49 @@ def test_marker_and_wall_rows_match_brute_force(tank):
     cutoff = kernels.SUPPORT * facts.h + facts.skin
     markers = range(npart, n_all)
     expected = brute_force(points, markers, np.arange(nf), cutoff, facts)
+    idx = np.asarray(nbrs.idx)
     seen = 0
     for i in markers:
-        got = listed(nbrs.idx, i, n_all)
+        got = listed(idx, i, n_all)
         assert set(got) == expected[i], f"marker row {i}"
         assert all(j < nf for j in got)
         seen += len(got)
     assert seen > 0
     for i in range(nf, npart):  # boundary rows list nothing
-        assert listed(nbrs.idx, i, n_all) == []
+        assert listed(idx, i, n_all) == []
 
 
 def test_fluid_pairs_geometry_matches_brute_force(tank):
     scene, x, nbrs, _ = tank
     facts = scene.facts
-    pairs = neighbors.fluid_pairs(x, nbrs, facts)
+    pairs = jax.tree_util.tree_map(np.asarray, neighbors.fluid_pairs(x, nbrs, facts))
     xn = np.asarray(x)
-    valid = np.asarray(pairs.valid)
-    j = np.asarray(pairs.j)
+    valid, j = pairs.valid, pairs.j
     cutoff = kernels.SUPPORT * facts.h
-    for i in range(0, facts.n_fluid, 7):
+    for i in range(facts.n_fluid):
         r = np.linalg.norm(xn[i] - xn, axis=1)
         expected = set(np.flatnonzero((r > 0) & (r < cutoff)))
-        assert set(j[i][valid[i]]) == expected
-        np.testing.assert_allclose(np.asarray(pairs.rij[i][valid[i]]), xn[i] - xn[j[i][valid[i]]])
-        np.testing.assert_allclose(np.asarray(pairs.w[i][valid[i]]),
-                                   kernels.w(r[j[i][valid[i]]], facts.h, 2), rtol=1e-12)
+        ji = j[i][valid[i]]
+        assert set(ji) == expected
+        np.testing.assert_allclose(pairs.rij[i][valid[i]], xn[i] - xn[ji], atol=1e-15)
+        np.testing.assert_allclose(pairs.w[i][valid[i]], kernels.w(r[ji], facts.h, 2),
+                                   rtol=1e-10, atol=1e-12)
     # padded pairs carry zero weights
-    assert np.all(np.asarray(pairs.w)[~valid] == 0.0)
-    assert np.all(np.asarray(pairs.gw)[~valid] == 0.0)
-    assert np.all(np.asarray(pairs.f)[~valid] == 0.0)
-    assert np.all(np.asarray(pairs.f)[valid] < 0.0)  # F_ij < 0 (METHOD.md notation)
+    assert np.all(pairs.w[~valid] == 0.0)
+    assert np.all(pairs.gw[~valid] == 0.0)
+    assert np.all(pairs.f[~valid] == 0.0)
+    assert np.all(pairs.f[valid] < 0.0)  # F_ij < 0 (METHOD.md notation)
 
 
 def test_update_after_a_small_move_does_not_rebuild(tank):
     scene, x, nbrs, _ = tank
     facts = scene.facts
     moved = x.at[: facts.n_fluid].add(0.2 * facts.skin)  # < skin / 2
-    new = nbrs.update(neighbors.union_positions(moved, scene.boundary, facts))
+    new = update(nbrs, neighbors.union_positions(moved, scene.boundary, facts))
     assert not bool(neighbors.overflowed(new))
     np.testing.assert_array_equal(new.reference_position, nbrs.reference_position)
     moved = x.at[: facts.n_fluid].add(0.6 * facts.skin)  # > skin / 2: rebuilt
-    new = nbrs.update(neighbors.union_positions(moved, scene.boundary, facts))
+    new = update(nbrs, neighbors.union_positions(moved, scene.boundary, facts))
     assert np.any(np.asarray(new.reference_position) != np.asarray(nbrs.reference_position))
 
 
@@ -168,7 +176,7 @@ def test_overflow_is_flagged_when_particles_are_packed(tank):
     xf = x[:nf]
     centre = jnp.mean(xf, axis=0)
     packed = x.at[:nf].set(centre + 0.5 * (xf - centre))
-    new = nbrs.update(neighbors.union_positions(packed, scene.boundary, facts))
+    new = update(nbrs, neighbors.union_positions(packed, scene.boundary, facts))
     assert bool(neighbors.overflowed(new))
     assert not bool(neighbors.overflowed(nbrs))
     # a fresh allocation fits again
@@ -241,15 +249,16 @@ def test_periodic_list_matches_brute_force_across_the_boundary(periodic):
     n = facts.n_fluid
     cutoff = kernels.SUPPORT * facts.h + facts.skin
     expected = brute_force(points, range(n), np.arange(n), cutoff, facts)
+    idx = np.asarray(nbrs.idx)
     for i in range(n):
-        assert set(listed(nbrs.idx, i, n)) - {i} == expected[i], f"row {i}"
+        assert set(listed(idx, i, n)) - {i} == expected[i], f"row {i}"
     # every particle has the same (full) number of neighbours on the periodic lattice
     counts = {len(v) for v in expected.values()}
     assert len(counts) == 1
-    pairs = neighbors.fluid_pairs(x, nbrs, facts)
-    nvalid = np.asarray(pairs.valid).sum(axis=1)
+    pairs = jax.tree_util.tree_map(np.asarray, neighbors.fluid_pairs(x, nbrs, facts))
+    nvalid = pairs.valid.sum(axis=1)
     assert np.all(nvalid == nvalid[0])
     # the corner particle sees its images across both edges: a pair r_ij ~ (d, d)
     corner = int(np.argmin(np.sum(np.asarray(x), axis=1)))
-    rij = np.asarray(pairs.rij[corner])[np.asarray(pairs.valid[corner])]
+    rij = pairs.rij[corner][pairs.valid[corner]]
     assert np.any(np.all(rij > 0, axis=1)) and np.any(np.all(rij < 0, axis=1))

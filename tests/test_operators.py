@@ -5,8 +5,12 @@ Two kinds of scene:
 * a periodic box full of water (no wall, no free surface): every particle has a full
   support, so the lattice sums hold exactly. Fields that are not periodic (linear,
   quadratic) are only checked on the rows whose support does not wrap around the box.
-* a free-standing block (no wall, not periodic), optionally jittered by 0.1 d: the
-  renormalised gradient must stay exact there, edges and corners included.
+* a free-standing block (no wall, not periodic) jittered by 0.1 d: the renormalised
+  gradient must stay exact there, edges and corners included.
+
+Neighbours come from a brute-force numpy query fed to ``neighbors.pair_geometry`` (the
+jax-md list is checked against the same brute force in test_neighbors.py); the operators
+are jitted so that each lattice compiles them once.
 """
 
 import dataclasses

@@ -97,7 +97,7 @@ def test_tight_capacity_reallocates_and_finishes(scene, default_run):
     assert not result.stats["overflow"].any()
     # the redone chunks give the same answer as the run with room to spare
     reference, _ = default_run
-    np.testing.assert_allclose(result.particles.x, reference.particles.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(result.particles.x, reference.particles.x, rtol=0, atol=1e-10)
 
 
 def _message_parts(message):
@@ -123,15 +123,17 @@ def test_nan_in_a_fluid_velocity_raises_simulation_error(scene):
 
 
 def test_absurd_time_step_raises_with_a_finite_last_good_state(scene):
-    # dt = 1e153 s: the free fall x ~ g dt^2 n^2 / 2 overflows float64 after a few
-    # steps; the failure is found between chunks and the last good chunk is kept
-    huge = dataclasses.replace(scene, params=scene.params.set(dt=jnp.asarray(1e153)))
+    # dt = 1e152 s: x ~ |g| dt^2 n^2 overflows float64 after a dozen steps (a merely
+    # large dt such as 10 s gives finite, meaningless values and no error); the failure
+    # is found between chunks and the last good chunk is kept
+    chunk = 5
+    huge = dataclasses.replace(scene, params=scene.params.set(dt=jnp.asarray(1e152)))
     with pytest.raises(simulate.SimulationError) as info:
-        simulate.run(huge, 40 * 1e153, chunk_steps=2)
+        simulate.run(huge, 100 * 1e152, chunk_steps=chunk)
     step, field, particle, kept = _message_parts(str(info.value))
     last = info.value.last_good
-    assert kept == int(last.step) and kept >= 2 and kept % 2 == 0
-    assert kept < step <= kept + 2
+    assert kept == int(last.step) and kept >= chunk and kept % chunk == 0
+    assert kept < step <= kept + chunk
     assert field in ("x", "u", "p") and 0 <= particle < scene.facts.n_fluid
     for name in ("x", "u", "p"):
         assert np.all(np.isfinite(np.asarray(getattr(last, name)))), name

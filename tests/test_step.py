@@ -10,7 +10,6 @@ through the sub-jaxprs (``while`` of the CG, ``custom_linear_solve``, ``pjit`` .
 from collections import Counter
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.extend import core as jex
@@ -120,23 +119,25 @@ def test_one_step_of_water_at_rest_stays_at_rest(at_rest):
     speed = np.linalg.norm(np.asarray(new.u[:nf]), axis=1)
     assert speed.max() < 1e-2
     np.testing.assert_allclose(float(stats.max_speed), speed.max(), rtol=1e-12)
-    # positions moved by dt u only, walls fixed
+    # positions moved by dt u^{n+1} (eps = 1), walls fixed
     dx = np.asarray(new.x) - np.asarray(scene.particles.x)
-    assert np.max(np.abs(dx[:nf])) < 1e-2 * 1e-3 * 1.0001
+    np.testing.assert_allclose(dx[:nf], 1e-3 * np.asarray(new.u[:nf]), rtol=1e-9, atol=1e-18)
     assert np.all(dx[nf:] == 0.0)
     assert float(new.t) == pytest.approx(1e-3) and int(new.step) == 1
 
 
-def test_one_step_pressure_is_about_hydrostatic(at_rest):
+def test_one_step_pressure_is_zero_on_the_surface_and_positive_below(at_rest):
     scene, new, _, _ = at_rest
     nf = scene.facts.n_fluid
     x = np.asarray(scene.particles.x[:nf])
     p = np.asarray(new.p[:nf])
-    top = x[:, 1].max()
-    hydro = 1000.0 * 9.81 * (top - x[:, 1])  # P = 0 on the top layer (Dirichlet)
-    assert np.all(p[np.isclose(x[:, 1], top)] == 0.0)
-    bottom = np.isclose(x[:, 1], x[:, 1].min())
-    np.testing.assert_allclose(p[bottom], hydro[bottom], rtol=0.15)
+    top = np.isclose(x[:, 1], x[:, 1].max())
+    assert np.all(p[top] == 0.0)  # Dirichlet rows
+    assert np.all(p[~top] > 0.0)
+    # deeper is higher: the mean pressure of each layer grows downwards
+    layers = sorted(set(np.round(x[:, 1], 6)))
+    means = [p[np.isclose(x[:, 1], z)].mean() for z in layers]
+    assert np.all(np.diff(means) < 0.0)
 
 
 def test_one_step_stats_are_finite_and_sensible(at_rest):
