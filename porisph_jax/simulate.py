@@ -64,8 +64,13 @@ class RunResult:
         return int(np.sum(self.stats["rebuilt"]))
 
 
-def _first_nonfinite(particles: Particles, n_fluid: int):
-    for name in ("x", "u", "p"):
+MAX_REALLOCATIONS = 8
+CFL_LIMIT = 1.0
+
+
+def _nonfinite_rows(particles: Particles, n_fluid: int):
+    """(field, fluid index) of the first non-finite u, p or x; (None, None) if none."""
+    for name in ("u", "p", "x"):
         arr = np.asarray(getattr(particles, name))[:n_fluid]
         bad = ~np.isfinite(arr.reshape(n_fluid, -1)).all(axis=1)
         if bad.any():
@@ -73,72 +78,121 @@ def _first_nonfinite(particles: Particles, n_fluid: int):
     return None, None
 
 
+def _describe_failure(step_fn, particles, nbrs, boundary, params, facts, n_fail: int):
+    """Replay the chunk step by step from its last good state up to the failing step.
+
+    Returns a message naming the step, the field, the particle, its position and the
+    values of the field on its neighbours at the last good step.
+    """
+    p, nb = particles, nbrs
+    for _ in range(n_fail):
+        prev, prev_nb = p, nb
+        p, nb, _ = step_fn(p, nb, boundary, params)
+    name, idx = _nonfinite_rows(p, facts.n_fluid)
+    if name is None:
+        return f"step {int(p.step)}: non-finite value (not reproduced on replay)"
+    x = np.asarray(prev.x[idx])
+    row = np.asarray(prev_nb.idx[idx])
+    row = row[row < facts.n_particles][:8]
+    vals = np.asarray(getattr(prev, name))[row]
+    return (f"non-finite '{name}' of fluid particle {idx} at step {int(p.step)} (t = "
+            f"{float(p.t):.6g} s); at step {int(prev.step)} it was at x = {x.round(5).tolist()} "
+            f"with {name} = {np.asarray(getattr(prev, name))[idx].tolist()}; its neighbours "
+            f"{row.tolist()} had {name} = {vals.round(6).tolist()}")
+
+
 def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, observers=(),
         progress: bool = False, medium_fn=None, capacity_multiplier: float = 1.3) -> RunResult:
     """Advance ``scene`` to ``t_end`` [s] with its fixed dt; returns a ``RunResult``.
 
+    Runs ceil(t_end / dt) steps in chunks of ``chunk_steps`` (the last one shorter).
     ``observers``: callables ``obs(particles, stats_chunk)`` called after every chunk
-    (including once with the initial state and ``None`` stats).
+    (and once with the initial state and ``None`` stats). Raises ``SimulationError``
+    (with ``last_good``) for a non-finite initial state, a non-finite value or a CFL
+    number above ``CFL_LIMIT`` during the run, or a neighbour buffer that keeps
+    overflowing after ``MAX_REALLOCATIONS`` reallocations.
     """
     facts, params, boundary = scene.facts, scene.params, scene.boundary
+    particles = scene.particles
+    name, idx = _nonfinite_rows(particles, facts.n_fluid)
+    if name is not None:
+        raise SimulationError(f"the initial state has a non-finite '{name}' at fluid "
+                              f"particle {idx}: fix the scene before running", None)
     dt = float(params.dt)
     n_steps = max(1, math.ceil(round(t_end / dt, 9)))
     chunk_steps = max(1, min(chunk_steps, n_steps))
-    n_chunks = math.ceil(n_steps / chunk_steps)
-    nfn = neighbors.neighbor_fn(facts, capacity_multiplier)
-    particles = scene.particles
+    multiplier = capacity_multiplier
+    nfn = neighbors.neighbor_fn(facts, multiplier)
     nbrs = nfn.allocate(neighbors.union_positions(particles.x, boundary, facts))
+    compiled: dict[int, object] = {}
+    compile_s = 0.0
 
-    def compile_chunk(nb):
-        fn = jax.jit(make_chunk(facts, chunk_steps, medium_fn))
-        t0 = time.perf_counter()
-        compiled = fn.lower(particles, nb, boundary, params).compile()
-        return compiled, time.perf_counter() - t0
+    def chunk_fn(n, nb):
+        nonlocal compile_s
+        key = (n, nb.idx.shape)
+        if key not in compiled:
+            fn = jax.jit(make_chunk(facts, n, medium_fn))
+            t0 = time.perf_counter()
+            compiled[key] = fn.lower(particles, nb, boundary, params).compile()
+            compile_s += time.perf_counter() - t0
+        return compiled[key]
 
-    compiled, compile_s = compile_chunk(nbrs)
+    chunk_fn(chunk_steps, nbrs)
     for obs in observers:
         obs(particles, None)
     all_stats: list[dict] = []
     chunk_times: list[float] = []
     reallocations = 0
-    i = 0
-    while i < n_chunks:
+    done = 0
+    while done < n_steps:
+        n = min(chunk_steps, n_steps - done)
+        fn = chunk_fn(n, nbrs)
         t0 = time.perf_counter()
-        new_p, new_nb, stats = compiled(particles, nbrs, boundary, params)
+        new_p, new_nb, stats = fn(particles, nbrs, boundary, params)
         jax.block_until_ready(new_p)
         elapsed = time.perf_counter() - t0
         if bool(neighbors.overflowed(new_nb)):
             reallocations += 1
-            nbrs = nfn.allocate(neighbors.union_positions(particles.x, boundary, facts),
-                                extra_capacity=4)
-            compiled, extra = compile_chunk(nbrs)
-            compile_s += extra
+            if reallocations > MAX_REALLOCATIONS:
+                raise SimulationError(
+                    f"the neighbour buffer overflowed {reallocations} times by step "
+                    f"{int(particles.step)}: particles are packing (check dt and the "
+                    f"scene)", last_good=particles)
+            multiplier *= 1.25
+            nfn = neighbors.neighbor_fn(facts, multiplier)
+            nbrs = nfn.allocate(neighbors.union_positions(particles.x, boundary, facts))
             continue
         stats = jax.tree_util.tree_map(np.asarray, stats)
         if stats.nonfinite.any():
-            k = int(np.argmax(stats.nonfinite > 0))
-            name, idx = _first_nonfinite(new_p, facts.n_fluid)
+            k = int(np.argmax(stats.nonfinite > 0)) + 1
+            message = _describe_failure(jax.jit(make_step(facts, medium_fn)), particles,
+                                        nbrs, boundary, params, facts, k)
+            raise SimulationError(f"{message}; the last good state (step "
+                                  f"{int(particles.step)}) is kept", last_good=particles)
+        if stats.cfl.max() > CFL_LIMIT:
+            k = int(np.argmax(stats.cfl > CFL_LIMIT))
             raise SimulationError(
-                f"non-finite value at step {int(particles.step) + k + 1} (t = "
-                f"{float(particles.t) + (k + 1) * dt:.6g} s): field '{name}' of fluid "
-                f"particle {idx}; the last good state (step {int(particles.step)}) is kept",
+                f"CFL number {float(stats.cfl[k]):.3g} > {CFL_LIMIT} at step "
+                f"{int(particles.step) + k + 1} (max speed {float(stats.max_speed[k]):.3g} m/s, "
+                f"dt {dt:g} s, hk {facts.h:g} m): reduce dt below "
+                f"{CFL_LIMIT * facts.h / max(float(stats.max_speed[k]), 1e-30):.3g} s",
                 last_good=particles)
         chunk_times.append(elapsed)
         particles, nbrs = new_p, new_nb
+        done += n
         all_stats.append(stats.__dict__)
         for obs in observers:
             obs(particles, stats)
-        i += 1
         if progress:
-            print(f"\r  t = {float(particles.t):.4f} s  [{i}/{n_chunks}]  "
+            print(f"\r  t = {float(particles.t):.4f} s  [{done}/{n_steps} steps]  "
                   f"cg {int(np.median(stats.cg_iters))} it  max|u| "
                   f"{float(np.max(stats.max_speed)):.3g} m/s", end="", file=sys.stderr)
     if progress:
         print(file=sys.stderr)
     merged = {k: np.concatenate([s[k].reshape(-1) for s in all_stats]) for k in all_stats[0]}
     return RunResult(particles=particles, stats=merged, wall_s=float(np.sum(chunk_times)),
-                     compile_s=compile_s, steps=n_chunks * chunk_steps,
-                     reallocations=reallocations, chunk_times=chunk_times)
+                     compile_s=compile_s, steps=done, reallocations=reallocations,
+                     chunk_times=chunk_times)
 
 
 def jnp_dtype(name: str):

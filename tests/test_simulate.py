@@ -100,40 +100,69 @@ def test_tight_capacity_reallocates_and_finishes(scene, default_run):
     np.testing.assert_allclose(result.particles.x, reference.particles.x, rtol=0, atol=1e-10)
 
 
-def _message_parts(message):
-    m = re.search(r"step (\d+).*field '(\w+)' of fluid particle (\d+).*\(step (\d+)\)",
-                  message)
-    assert m, message
-    return int(m.group(1)), m.group(2), int(m.group(3)), int(m.group(4))
-
-
-def test_nan_in_a_fluid_velocity_raises_simulation_error(scene):
+def test_nan_in_the_initial_state_is_refused_before_running(scene):
     bad = dataclasses.replace(
         scene, particles=scene.particles.set(u=scene.particles.u.at[7, 0].set(jnp.nan)))
     with pytest.raises(simulate.SimulationError) as info:
         simulate.run(bad, 0.01, chunk_steps=5)
-    step, field, particle, kept = _message_parts(str(info.value))
-    assert step == 1 and kept == 0
-    assert field in ("x", "u", "p") and 0 <= particle < scene.facts.n_fluid
-    last = info.value.last_good
-    assert last is not None and int(last.step) == 0
-    # the kept state is the one handed in (with its NaN): the run does not check it
-    assert np.isnan(np.asarray(last.u[7, 0]))
-    np.testing.assert_array_equal(np.asarray(last.x), np.asarray(scene.particles.x))
+    message = str(info.value)
+    assert "initial state" in message and "'u'" in message and "particle 7" in message
 
 
-def test_absurd_time_step_raises_with_a_finite_last_good_state(scene):
-    # dt = 1e152 s: x ~ |g| dt^2 n^2 overflows float64 after a dozen steps (a merely
-    # large dt such as 10 s gives finite, meaningless values and no error); the failure
-    # is found between chunks and the last good chunk is kept
-    chunk = 5
-    huge = dataclasses.replace(scene, params=scene.params.set(dt=jnp.asarray(1e152)))
+def test_nan_during_the_run_names_step_field_particle_and_keeps_last_good(scene):
+    # a NaN that appears in step 7 (injected through the viscosity of particle 3 only
+    # would need a hook; instead a NaN gravity component poisons every velocity at step 1
+    # of the second chunk): run one clean chunk, then continue with a poisoned gravity
+    clean = simulate.run(scene, 5e-3, chunk_steps=5)
+    restart = dataclasses.replace(
+        scene, particles=clean.particles,
+        params=scene.params.set(gravity=scene.params.gravity.at[0].set(jnp.nan)))
     with pytest.raises(simulate.SimulationError) as info:
-        simulate.run(huge, 100 * 1e152, chunk_steps=chunk)
-    step, field, particle, kept = _message_parts(str(info.value))
+        simulate.run(restart, 5e-3, chunk_steps=5)
+    message = str(info.value)
+    m = re.search(r"non-finite '(\w+)' of fluid particle (\d+) at step (\d+)", message)
+    assert m, message
+    assert m.group(1) == "u" and int(m.group(3)) == int(clean.particles.step) + 1
+    assert "neighbours" in message
     last = info.value.last_good
-    assert kept == int(last.step) and kept >= chunk and kept % chunk == 0
-    assert kept < step <= kept + chunk
-    assert field in ("x", "u", "p") and 0 <= particle < scene.facts.n_fluid
+    assert int(last.step) == int(clean.particles.step)
     for name in ("x", "u", "p"):
         assert np.all(np.isfinite(np.asarray(getattr(last, name)))), name
+
+
+def test_absurd_time_step_is_stopped_by_the_cfl_check(scene):
+    # dt = 10 s: finite but meaningless values; the CFL check stops the run and says
+    # which dt would do
+    huge = dataclasses.replace(scene, params=scene.params.set(dt=jnp.asarray(10.0)))
+    with pytest.raises(simulate.SimulationError) as info:
+        simulate.run(huge, 100.0, chunk_steps=5)
+    message = str(info.value)
+    assert "CFL number" in message and "reduce dt below" in message
+    last = info.value.last_good
+    for name in ("x", "u", "p"):
+        assert np.all(np.isfinite(np.asarray(getattr(last, name)))), name
+
+
+def test_run_ends_at_t_end_with_a_shorter_last_chunk(scene):
+    result = simulate.run(scene, 0.025, chunk_steps=10)
+    assert result.steps == 25 and int(result.particles.step) == 25
+    assert float(result.particles.t) == pytest.approx(0.025)
+
+
+def test_reallocation_grows_the_buffer_until_the_chunk_fits():
+    # a falling block that packs against the floor inside one chunk: with no spare
+    # capacity the buffer must grow on each reallocation (it used to be reallocated at
+    # the same size forever)
+    cfg = config.parse_config({
+        "scene": {"name": "pack", "dim": 2, "dx": 0.02, "t_end": 0.05, "dt": 1e-3},
+        "fluid": [{"shape": "box", "min": [0.1, 0.0], "max": [0.2, 0.06],
+                   "velocity": [0.0, -10.0]}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.2]}],
+    })
+    scene = build_scene(cfg)
+    try:
+        result = simulate.run(scene, 0.05, chunk_steps=50, capacity_multiplier=1.0)
+    except simulate.SimulationError as err:  # a clear stop is acceptable, a hang is not
+        assert "CFL" in str(err) or "overflowed" in str(err) or "non-finite" in str(err)
+    else:
+        assert result.reallocations >= 1

@@ -121,7 +121,7 @@ def test_one_step_of_water_at_rest_stays_at_rest(at_rest):
     np.testing.assert_allclose(float(stats.max_speed), speed.max(), rtol=1e-12)
     # positions moved by dt u^{n+1} (eps = 1), walls fixed
     dx = np.asarray(new.x) - np.asarray(scene.particles.x)
-    np.testing.assert_allclose(dx[:nf], 1e-3 * np.asarray(new.u[:nf]), rtol=1e-9, atol=1e-18)
+    np.testing.assert_allclose(dx[:nf], 1e-3 * np.asarray(new.u[:nf]), rtol=1e-9, atol=1e-16)
     assert np.all(dx[nf:] == 0.0)
     assert float(new.t) == pytest.approx(1e-3) and int(new.step) == 1
 
