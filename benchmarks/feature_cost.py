@@ -26,7 +26,8 @@ from porisph_jax.scene import build_scene  # noqa: E402
 def chunk_ms(scene, steps=50, repeats=5) -> float:
     f = scene.facts
     nbrs = neighbors.neighbor_fn(f).allocate(
-        neighbors.union_positions(scene.particles.x, scene.boundary, f))
+        neighbors.union_positions(scene.particles.x, scene.boundary, f)
+    )
     fn = jax.jit(simulate.make_chunk(f, steps))
     compiled = fn.lower(scene.particles, nbrs, scene.boundary, scene.params).compile()
     times = []
@@ -46,11 +47,14 @@ def main():
     full = build_scene(cfg)
     no_turb = dataclasses.replace(full, facts=dataclasses.replace(full.facts, turbulence=False))
     closed = build_scene(cfg.override({"wall[0].lid": True, "numerics.free_surface": False}))
-    out = {"dx": args.dx, "n_particles": full.facts.n_particles,
-           "step_ms_all_terms": chunk_ms(full, repeats=args.repeats),
-           "step_ms_no_turbulence": chunk_ms(no_turb, repeats=args.repeats),
-           "step_ms_no_free_surface_closed_tank": chunk_ms(closed, repeats=args.repeats),
-           "note": "closed tank has a lid (more wall particles) and no Dirichlet rows"}
+    out = {
+        "dx": args.dx,
+        "n_particles": full.facts.n_particles,
+        "step_ms_all_terms": chunk_ms(full, repeats=args.repeats),
+        "step_ms_no_turbulence": chunk_ms(no_turb, repeats=args.repeats),
+        "step_ms_no_free_surface_closed_tank": chunk_ms(closed, repeats=args.repeats),
+        "note": "closed tank has a lid (more wall particles) and no Dirichlet rows",
+    }
     print(json.dumps(out))
 
 

@@ -89,10 +89,11 @@ def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
     Without that, wall particles above the water carry the pressure of the fluid
     below them and push the fluid at the wall-surface corner.
     """
-    x_wall = x_all[-boundary.dist.shape[0]:]
+    x_wall = x_all[-boundary.dist.shape[0] :]
     fn = jnp.sum(force_marker * boundary.normal, axis=-1)
-    s = normal_offset(operators.gather(x_all, mpairs), x_wall[:, None, :],
-                      boundary.normal[:, None, :])
+    s = normal_offset(
+        operators.gather(x_all, mpairs), x_wall[:, None, :], boundary.normal[:, None, :]
+    )
     carried = operators.gather(p_all, mpairs) - rho * fn[:, None] * s
     weight = operators.gather(vol_all, mpairs) * mpairs.w
     total = jnp.maximum(jnp.sum(weight, axis=1), boundary.wet_sum)

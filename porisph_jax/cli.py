@@ -29,9 +29,12 @@ def _run(args) -> int:
     print(f"porisph: running {cfg.scene.name} ({path}) -> {out}", file=sys.stderr)
     summary = job.run_config(cfg, out, progress=not args.quiet)
     solver = summary["solver"]
-    print(f"porisph: {summary['n_particles']} particles, {solver['steps']} steps, "
-          f"wall {summary['wall_s']:.1f} s (+ compile {summary['compile_s']:.1f} s), "
-          f"median CG {solver['cg_iters_median']:.0f} it; output in {out}", file=sys.stderr)
+    print(
+        f"porisph: {summary['n_particles']} particles, {solver['steps']} steps, "
+        f"wall {summary['wall_s']:.1f} s (+ compile {summary['compile_s']:.1f} s), "
+        f"median CG {solver['cg_iters_median']:.0f} it; output in {out}",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -39,18 +42,20 @@ def _validate(args) -> int:
     from porisph_jax import cases, io
 
     if args.case not in cases.CASES:
-        print(f"porisph: unknown case '{args.case}'; known: {', '.join(cases.CASES)}",
-              file=sys.stderr)
+        print(
+            f"porisph: unknown case '{args.case}'; known: {', '.join(cases.CASES)}", file=sys.stderr
+        )
         return 2
     res = cases.run_case(args.case, dx=args.dx, progress=not args.quiet)
     text = json.dumps(io.jsonable(res), indent=2)
     if args.json:
         io.atomic_write_text(args.json, text)
-    metrics = ", ".join(f"{k} {v:.4g}" for k, v in res["metrics"].items()
-                        if isinstance(v, float))
-    print(f"porisph validate {args.case}: {'PASSED' if res['passed'] else 'FAILED'} "
-          f"(dx {res['dx']}, {res['n_particles']} particles, {res['steps']} steps, "
-          f"wall {res['wall_s']:.1f} s, compile {res['compile_s']:.1f} s): {metrics}")
+    metrics = ", ".join(f"{k} {v:.4g}" for k, v in res["metrics"].items() if isinstance(v, float))
+    print(
+        f"porisph validate {args.case}: {'PASSED' if res['passed'] else 'FAILED'} "
+        f"(dx {res['dx']}, {res['n_particles']} particles, {res['steps']} steps, "
+        f"wall {res['wall_s']:.1f} s, compile {res['compile_s']:.1f} s): {metrics}"
+    )
     return 0 if res["passed"] else 1
 
 

@@ -31,10 +31,10 @@ def outward_normal(lmat, vol_all, pairs, lam):
     ok = lam > 1e-3
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
     safe = jnp.where(ok[:, None, None], lmat, eye)
-    l = -jnp.linalg.solve(safe, gsum[..., None])[..., 0]
-    norm = jnp.linalg.norm(l, axis=-1)
+    vec = -jnp.linalg.solve(safe, gsum[..., None])[..., 0]
+    norm = jnp.linalg.norm(vec, axis=-1)
     has = norm > 0.0
-    return jnp.where(has[:, None], l / jnp.where(has, norm, 1.0)[:, None], 0.0)
+    return jnp.where(has[:, None], vec / jnp.where(has, norm, 1.0)[:, None], 0.0)
 
 
 def detect(vol_all, pairs, eps_rows, facts):

@@ -6,7 +6,6 @@ Kept apart from the numerics (I/O only here): writes the HDF5/XDMF particle seri
 
 from __future__ import annotations
 
-import math
 import platform
 import time
 from pathlib import Path
@@ -26,8 +25,9 @@ def enable_dtype(cfg: SceneConfig) -> None:
         jax.config.update("jax_enable_x64", True)
 
 
-def with_resolution(cfg: SceneConfig, dx: float | None = None,
-                    t_end: float | None = None) -> SceneConfig:
+def with_resolution(
+    cfg: SceneConfig, dx: float | None = None, t_end: float | None = None
+) -> SceneConfig:
     """Override d (and scale dt with it, keeping the CFL number) and/or t_end."""
     changes = {}
     if dx is not None:
@@ -56,8 +56,13 @@ def machine() -> dict:
         pass
     import os
 
-    return {"cpu": cpu, "cores": os.cpu_count(), "jax": jax.__version__,
-            "device": str(jax.devices()[0]), "python": platform.python_version()}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "jax": jax.__version__,
+        "device": str(jax.devices()[0]),
+        "python": platform.python_version(),
+    }
 
 
 def rebuild_seconds(scene) -> float:
@@ -107,31 +112,40 @@ def stats_summary(result: simulate.RunResult, scene) -> dict:
 
 def frame_fields(particles, scene) -> dict:
     """Fields written per output frame."""
-    return {"x": np.asarray(particles.x), "u": np.asarray(particles.u),
-            "p": np.asarray(particles.p)}
+    return {
+        "x": np.asarray(particles.x),
+        "u": np.asarray(particles.u),
+        "p": np.asarray(particles.p),
+    }
 
 
-def run_config(cfg: SceneConfig, out_dir: str | Path, *, progress: bool = True,
-               observers=()) -> dict:
+def run_config(
+    cfg: SceneConfig, out_dir: str | Path, *, progress: bool = True, observers=()
+) -> dict:
     """Run ``cfg`` and write its outputs into ``out_dir``; returns the summary dict."""
     enable_dtype(cfg)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scene = build_scene(cfg)
-    writer = io.ParticleWriter(out_dir, cfg.scene.name, np.asarray(scene.kind),
-                               cfg.scene.dim)
+    writer = io.ParticleWriter(out_dir, cfg.scene.name, np.asarray(scene.kind), cfg.scene.dim)
     every = max(1, round(cfg.scene.output_every / (cfg.scene.dt * chunk_steps(cfg))))
     count = {"chunks": 0}
 
     def write(particles, stats):
         if stats is None or count["chunks"] % every == 0:
-            writer.write_frame(float(particles.t), int(particles.step),
-                               frame_fields(particles, scene))
+            writer.write_frame(
+                float(particles.t), int(particles.step), frame_fields(particles, scene)
+            )
         if stats is not None:
             count["chunks"] += 1
 
-    result = simulate.run(scene, cfg.scene.t_end, chunk_steps=chunk_steps(cfg),
-                          observers=(write, *observers), progress=progress)
+    result = simulate.run(
+        scene,
+        cfg.scene.t_end,
+        chunk_steps=chunk_steps(cfg),
+        observers=(write, *observers),
+        progress=progress,
+    )
     summary = {
         "scene": cfg.scene.name,
         "config": str(cfg.source),
@@ -150,7 +164,3 @@ def run_config(cfg: SceneConfig, out_dir: str | Path, *, progress: bool = True,
     }
     io.write_summary(out_dir, summary)
     return summary
-
-
-def n_steps(cfg: SceneConfig) -> int:
-    return max(1, math.ceil(round(cfg.scene.t_end / cfg.scene.dt, 9)))

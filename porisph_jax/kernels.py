@@ -10,9 +10,8 @@ from __future__ import annotations
 import functools
 import math
 
-import numpy as np
-
 import jax.numpy as jnp
+import numpy as np
 
 SUPPORT = 2.0  # support radius in units of hk
 
@@ -26,7 +25,7 @@ def sigma(dim: int, h: float) -> float:
     raise ValueError(f"kernel: dimension must be 2 or 3, got {dim}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def lattice_sum(dim: int, h_over_d: float = 1.2) -> float:
     """sum_k d^D W(|k| d) over a square/cubic lattice of spacing d (all k, self included).
 

@@ -53,7 +53,7 @@ def inside_box(x, facts: SceneFacts):
 
 def markers(x, boundary: Boundary, facts: SceneFacts):
     """Virtual marker positions X_J = x_j + d_j n_j of the boundary particles (§6)."""
-    xb = x[facts.n_fluid:]
+    xb = x[facts.n_fluid :]
     return xb + boundary.dist[:, None] * boundary.normal
 
 
@@ -134,12 +134,13 @@ def pair_geometry(x_rows, idx, x_all, facts: SceneFacts) -> Pairs:
 def fluid_pairs(x, nbrs, facts: SceneFacts) -> Pairs:
     """Pairs of the fluid rows (neighbours: fluid and boundary particles)."""
     idx = nbrs.idx[: facts.n_fluid]
-    return pair_geometry(x[: facts.n_fluid], jnp.where(idx < facts.n_particles, idx,
-                                                       x.shape[0]), x, facts)
+    return pair_geometry(
+        x[: facts.n_fluid], jnp.where(idx < facts.n_particles, idx, x.shape[0]), x, facts
+    )
 
 
 def marker_pairs(x, boundary: Boundary, nbrs, facts: SceneFacts) -> Pairs:
     """Pairs of the virtual-marker rows (neighbours: fluid only)."""
-    idx = nbrs.idx[facts.n_particles:]
+    idx = nbrs.idx[facts.n_particles :]
     idx = jnp.where(idx < facts.n_fluid, idx, x.shape[0])
     return pair_geometry(markers(x, boundary, facts), idx, x, facts)

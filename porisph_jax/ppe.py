@@ -1,6 +1,7 @@
 """Stabilised pressure Poisson equation, matrix-free (METHOD.md §5, T2.50).
 
-    <lap P>_i = (Cr_i/eps_i) ( (rho_w/dt) <div UD*>_i + alpha_r rho_hat_i (1 - sum_j V_j W_ij) / dt^2 )
+    <lap P>_i = (Cr_i/eps_i) ( (rho_w/dt) <div UD*>_i
+                               + alpha_r rho_hat_i (s0 - sum_j V_j W_ij) / dt^2 )
 
 Rows are scaled by -V_i so that the operator is symmetric positive definite:
 
@@ -58,11 +59,17 @@ def build_system(vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singu
     c_wall = jnp.where(is_fluid_nbr, 0.0, c)
     diag = jnp.sum(c_fluid, axis=1) + beta_n * jnp.sum(c_wall, axis=1)
     j_interior = jnp.concatenate([interior, jnp.zeros((1,), bool)])[
-        jnp.where(is_fluid_nbr, pairs.j, n_rows)]
+        jnp.where(is_fluid_nbr, pairs.j, n_rows)
+    ]
     coef = jnp.where(interior[:, None] & j_interior, c_fluid, 0.0)
     diag = jnp.where(interior, diag, 1.0)
-    return System(coef=coef, j=jnp.where(is_fluid_nbr, pairs.j, 0), diag=diag,
-                  interior=interior, singular=singular)
+    return System(
+        coef=coef,
+        j=jnp.where(is_fluid_nbr, pairs.j, 0),
+        diag=diag,
+        interior=interior,
+        singular=singular,
+    )
 
 
 def matvec(system: System, p):
@@ -70,8 +77,7 @@ def matvec(system: System, p):
     return system.diag * p - jnp.sum(system.coef * p[system.j], axis=1)
 
 
-def neumann_rhs(x_rows, x_all, vol_all, pairs, is_fluid_nbr, normal_all, force_marker_all,
-                rho):
+def neumann_rhs(x_rows, x_all, vol_all, pairs, is_fluid_nbr, normal_all, force_marker_all, rho):
     """Known part of the Neumann wall terms of row i (§5):
 
         sum_{j boundary} 2 V_j F_ij rho (f_J . n_j) s_ij,   s_ij = n_j . (x_i - x_j).

@@ -407,9 +407,14 @@ def build_scene_with_notes(cfg: SceneConfig) -> tuple[Scene, SceneNotes]:
     )
     nf = facts.n_fluid
     x_solid = np.asarray(ps.x)[nf:]
-    wet = bc.wet_kernel_sum(x_solid + ps.dist[:, None] * ps.normal, x_solid,
-                            np.full(len(x_solid), d**dim), dim, facts.h,
-                            kernels.lattice_sum(dim))
+    wet = bc.wet_kernel_sum(
+        x_solid + ps.dist[:, None] * ps.normal,
+        x_solid,
+        np.full(len(x_solid), d**dim),
+        dim,
+        facts.h,
+        kernels.lattice_sum(dim),
+    )
     boundary = Boundary(
         normal=jnp.asarray(ps.normal, dtype),
         dist=jnp.asarray(ps.dist, dtype),

@@ -14,7 +14,6 @@ import time
 from dataclasses import dataclass, field
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
@@ -95,14 +94,24 @@ def _describe_failure(step_fn, particles, nbrs, boundary, params, facts, n_fail:
     row = np.asarray(prev_nb.idx[idx])
     row = row[row < facts.n_particles][:8]
     vals = np.asarray(getattr(prev, name))[row]
-    return (f"non-finite '{name}' of fluid particle {idx} at step {int(p.step)} (t = "
-            f"{float(p.t):.6g} s); at step {int(prev.step)} it was at x = {x.round(5).tolist()} "
-            f"with {name} = {np.asarray(getattr(prev, name))[idx].tolist()}; its neighbours "
-            f"{row.tolist()} had {name} = {vals.round(6).tolist()}")
+    return (
+        f"non-finite '{name}' of fluid particle {idx} at step {int(p.step)} (t = "
+        f"{float(p.t):.6g} s); at step {int(prev.step)} it was at x = {x.round(5).tolist()} "
+        f"with {name} = {np.asarray(getattr(prev, name))[idx].tolist()}; its neighbours "
+        f"{row.tolist()} had {name} = {vals.round(6).tolist()}"
+    )
 
 
-def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, observers=(),
-        progress: bool = False, medium_fn=None, capacity_multiplier: float = 1.3) -> RunResult:
+def run(
+    scene: Scene,
+    t_end: float,
+    *,
+    chunk_steps: int = 50,
+    observers=(),
+    progress: bool = False,
+    medium_fn=None,
+    capacity_multiplier: float = 1.3,
+) -> RunResult:
     """Advance ``scene`` to ``t_end`` [s] with its fixed dt; returns a ``RunResult``.
 
     Runs ceil(t_end / dt) steps in chunks of ``chunk_steps`` (the last one shorter).
@@ -116,8 +125,11 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, observers=(),
     particles = scene.particles
     name, idx = _nonfinite_rows(particles, facts.n_fluid)
     if name is not None:
-        raise SimulationError(f"the initial state has a non-finite '{name}' at fluid "
-                              f"particle {idx}: fix the scene before running", None)
+        raise SimulationError(
+            f"the initial state has a non-finite '{name}' at fluid "
+            f"particle {idx}: fix the scene before running",
+            None,
+        )
     dt = float(params.dt)
     n_steps = max(1, math.ceil(round(t_end / dt, 9)))
     chunk_steps = max(1, min(chunk_steps, n_steps))
@@ -157,7 +169,9 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, observers=(),
                 raise SimulationError(
                     f"the neighbour buffer overflowed {reallocations} times by step "
                     f"{int(particles.step)}: particles are packing (check dt and the "
-                    f"scene)", last_good=particles)
+                    f"scene)",
+                    last_good=particles,
+                )
             multiplier *= 1.25
             nfn = neighbors.neighbor_fn(facts, multiplier)
             nbrs = nfn.allocate(neighbors.union_positions(particles.x, boundary, facts))
@@ -165,10 +179,13 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, observers=(),
         stats = jax.tree_util.tree_map(np.asarray, stats)
         if stats.nonfinite.any():
             k = int(np.argmax(stats.nonfinite > 0)) + 1
-            message = _describe_failure(jax.jit(make_step(facts, medium_fn)), particles,
-                                        nbrs, boundary, params, facts, k)
-            raise SimulationError(f"{message}; the last good state (step "
-                                  f"{int(particles.step)}) is kept", last_good=particles)
+            message = _describe_failure(
+                jax.jit(make_step(facts, medium_fn)), particles, nbrs, boundary, params, facts, k
+            )
+            raise SimulationError(
+                f"{message}; the last good state (step {int(particles.step)}) is kept",
+                last_good=particles,
+            )
         if stats.cfl.max() > CFL_LIMIT:
             k = int(np.argmax(stats.cfl > CFL_LIMIT))
             raise SimulationError(
@@ -176,7 +193,8 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, observers=(),
                 f"{int(particles.step) + k + 1} (max speed {float(stats.max_speed[k]):.3g} m/s, "
                 f"dt {dt:g} s, hk {facts.h:g} m): reduce dt below "
                 f"{CFL_LIMIT * facts.h / max(float(stats.max_speed[k]), 1e-30):.3g} s",
-                last_good=particles)
+                last_good=particles,
+            )
         chunk_times.append(elapsed)
         particles, nbrs = new_p, new_nb
         done += n
@@ -184,17 +202,22 @@ def run(scene: Scene, t_end: float, *, chunk_steps: int = 50, observers=(),
         for obs in observers:
             obs(particles, stats)
         if progress:
-            print(f"\r  t = {float(particles.t):.4f} s  [{done}/{n_steps} steps]  "
-                  f"cg {int(np.median(stats.cg_iters))} it  max|u| "
-                  f"{float(np.max(stats.max_speed)):.3g} m/s", end="", file=sys.stderr)
+            print(
+                f"\r  t = {float(particles.t):.4f} s  [{done}/{n_steps} steps]  "
+                f"cg {int(np.median(stats.cg_iters))} it  max|u| "
+                f"{float(np.max(stats.max_speed)):.3g} m/s",
+                end="",
+                file=sys.stderr,
+            )
     if progress:
         print(file=sys.stderr)
     merged = {k: np.concatenate([s[k].reshape(-1) for s in all_stats]) for k in all_stats[0]}
-    return RunResult(particles=particles, stats=merged, wall_s=float(np.sum(chunk_times)),
-                     compile_s=compile_s, steps=done, reallocations=reallocations,
-                     chunk_times=chunk_times)
-
-
-def jnp_dtype(name: str):
-    """jnp dtype from its config name ('float32' | 'float64')."""
-    return {"float32": jnp.float32, "float64": jnp.float64}[name]
+    return RunResult(
+        particles=particles,
+        stats=merged,
+        wall_s=float(np.sum(chunk_times)),
+        compile_s=compile_s,
+        steps=done,
+        reallocations=reallocations,
+        chunk_times=chunk_times,
+    )

@@ -149,16 +149,34 @@ class Params(_Replace):
     cg_rtol: Array
 
 
-def make_params(dim: int, *, dt: float, rho: float = 1000.0, nu: float = 1.0e-6,
-                gravity=None, alpha_r: float = 0.01, beta_n: float = 0.015,
-                cs: float = 0.2, cg_rtol: float = 1e-8, dtype=None) -> Params:
+def make_params(
+    dim: int,
+    *,
+    dt: float,
+    rho: float = 1000.0,
+    nu: float = 1.0e-6,
+    gravity=None,
+    alpha_r: float = 0.01,
+    beta_n: float = 0.015,
+    cs: float = 0.2,
+    cg_rtol: float = 1e-8,
+    dtype=None,
+) -> Params:
     """Params with the thesis defaults (METHOD.md 'Parameter values of the thesis')."""
     dtype = dtype or jnp.result_type(float)
     if gravity is None:
         gravity = [0.0] * (dim - 1) + [-9.81]
     f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    return Params(dt=f(dt), rho=f(rho), nu=f(nu), gravity=f(gravity), alpha_r=f(alpha_r),
-                  beta_n=f(beta_n), cs=f(cs), cg_rtol=f(cg_rtol))
+    return Params(
+        dt=f(dt),
+        rho=f(rho),
+        nu=f(nu),
+        gravity=f(gravity),
+        alpha_r=f(alpha_r),
+        beta_n=f(beta_n),
+        cs=f(cs),
+        cg_rtol=f(cg_rtol),
+    )
 
 
 @_pytree
@@ -170,7 +188,8 @@ class StepStats(_Replace):
     max_div: max |<div UD^{n+1}>| over interior fluid [1/s]; volume: particle-count
     volume sum(m / rho_hat) over the fluid inside the domain box [m^D] (particles that
     left it are not counted); density_error: mean |sum_j V_j W_ij / s0 - 1| over the
-    rows away from the free surface (compression of the particle distribution); max_speed: max |UD| / eps [m/s];
+    rows away from the free surface (compression of the particle distribution);
+    max_speed: max |UD| / eps [m/s];
     cfl: max_speed * dt / hk; n_surface: free-surface particles; rebuilt: 1 if the
     neighbour list was rebuilt this step; overflow: neighbour buffer overflowed;
     nonfinite: number of fluid particles with a non-finite x, u or p.

@@ -68,8 +68,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         x = particles.x
         pairs = neighbors.fluid_pairs(x, nbrs_new, facts)
         x_f, u_f, p_f = x[:nf], particles.u[:nf], particles.p[:nf]
-        medium = (open_water(nf, x.dtype) if medium_fn is None
-                  else medium_fn(x, pairs, facts))
+        medium = open_water(nf, x.dtype) if medium_fn is None else medium_fn(x, pairs, facts)
         eps, cr = medium.eps, medium.cr
         vol_f = particles.mass[:nf] / (eps * rho)
         vol_all = _concat(vol_f, particles.mass[nf:] / rho, facts)
@@ -99,7 +98,8 @@ def make_step(facts: SceneFacts, medium_fn=None):
         force = params.gravity + visc - drag
         scale = (eps * dt / cr)[:, None]
         u_star = (u_f + scale * (params.gravity + visc)) / (
-            1.0 + scale * (medium.a + medium.b * speed_d)[:, None])
+            1.0 + scale * (medium.a + medium.b * speed_d)[:, None]
+        )
 
         # Free surface (§7): Dirichlet rows.
         if facts.free_surface:
@@ -109,8 +109,9 @@ def make_step(facts: SceneFacts, medium_fn=None):
         interior = ~surface
 
         # Stabilised PPE (§5) with the Neumann wall condition.
-        u_star_all = with_walls(u_star, lambda v, vol, mp, b: bc.wall_divergence_velocity(
-            v, u_all, vol, mp, b))
+        u_star_all = with_walls(
+            u_star, lambda v, vol, mp, b: bc.wall_divergence_velocity(v, u_all, vol, mp, b)
+        )
         div_star = operators.divergence(u_star, u_star_all, vol_all, pairs)
         ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
         if facts.free_surface:
@@ -125,18 +126,26 @@ def make_step(facts: SceneFacts, medium_fn=None):
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
             known = ppe.neumann_rhs(
-                x_f, x, vol_all, pairs, is_fluid_nbr,
+                x_f,
+                x,
+                vol_all,
+                pairs,
+                is_fluid_nbr,
                 _concat(jnp.zeros_like(u_f), boundary.normal, facts),
-                _concat(jnp.zeros_like(u_f), f_marker, facts), rho)
+                _concat(jnp.zeros_like(u_f), f_marker, facts),
+                rho,
+            )
             known = known - ppe.lagged_beta(p_f, vol_all, pairs, is_fluid_nbr, params.beta_n)
         else:
             known = jnp.zeros_like(src)
         singular = not facts.has_walls and not facts.free_surface
-        system = ppe.build_system(vol_f, vol_all, pairs, interior, is_fluid_nbr,
-                                  params.beta_n, singular)
+        system = ppe.build_system(
+            vol_f, vol_all, pairs, interior, is_fluid_nbr, params.beta_n, singular
+        )
         b = jnp.where(interior, -vol_f * (src - known), 0.0)
-        p_new, (iters, residual) = ppe.solve(system, b, jnp.where(interior, p_f, 0.0),
-                                             params.cg_rtol, facts.cg_maxiter)
+        p_new, (iters, residual) = ppe.solve(
+            system, b, jnp.where(interior, p_f, 0.0), params.cg_rtol, facts.cg_maxiter
+        )
         # [beyond the thesis] no tension under a free surface: negative pressures are set
         # to 0 (as MPS and most free-surface ISPH codes do). A thin fast film over a wall
         # (the dam-break surge tip), whose rows are nearly all Dirichlet, otherwise gets
@@ -156,16 +165,20 @@ def make_step(facts: SceneFacts, medium_fn=None):
         # Corrector and position update (§4).
         grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs)
         if facts.free_surface:
-            grad_p = jnp.where(surface[:, None],
-                               free_surface.mirrored_gradient(grad_p, vol_all, pairs), grad_p)
+            grad_p = jnp.where(
+                surface[:, None], free_surface.mirrored_gradient(grad_p, vol_all, pairs), grad_p
+            )
         u_new = u_star - scale * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
 
         u_new_all = with_walls(u_new)
         div_new = operators.divergence(u_new, u_new_all, vol_all, pairs)
         speed = jnp.linalg.norm(u_new, axis=-1) / eps
-        finite = (jnp.all(jnp.isfinite(x_new), axis=-1) & jnp.all(jnp.isfinite(u_new), axis=-1)
-                  & jnp.isfinite(p_new))
+        finite = (
+            jnp.all(jnp.isfinite(x_new), axis=-1)
+            & jnp.all(jnp.isfinite(u_new), axis=-1)
+            & jnp.isfinite(p_new)
+        )
         stats = StepStats(
             cg_iters=iters,
             cg_residual=residual,

@@ -39,7 +39,7 @@ def _detect(x, nbrs, facts, mass):
     return free_surface.detect(vol, pairs, eps, facts), lam, normal
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def detect_case(dim, fluid_hi, tank_hi=None):
     """(surface flags, lambda, fluid positions, normals) of a block, numpy (cached)."""
     return detect(_build(dim, fluid_hi, tank_hi))
@@ -50,11 +50,16 @@ def detect(scene):
     facts = scene.facts
     x = scene.particles.x
     nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts))
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
     assert not bool(neighbors.overflowed(nbrs))
     surface, lam, normal = _detect(x, nbrs, facts, scene.particles.mass)
-    return (np.asarray(surface), np.asarray(lam), np.asarray(x[: facts.n_fluid]),
-            np.asarray(normal))
+    return (
+        np.asarray(surface),
+        np.asarray(lam),
+        np.asarray(x[: facts.n_fluid]),
+        np.asarray(normal),
+    )
 
 
 def top_layer(x):
@@ -115,10 +120,12 @@ def test_outward_normal_points_up_at_the_top_and_out_at_the_sides():
     surface, _, xf, normal = detect_case(2, (0.2, 0.1))
     top = top_layer(xf) & (np.abs(xf[:, 0] - 0.1) < 0.03)
     assert top.sum() == 6
-    np.testing.assert_allclose(normal[top], np.broadcast_to([0.0, 1.0], normal[top].shape),
-                               atol=1e-10)
+    np.testing.assert_allclose(
+        normal[top], np.broadcast_to([0.0, 1.0], normal[top].shape), atol=1e-10
+    )
     left = np.isclose(xf[:, 0], xf[:, 0].min()) & (np.abs(xf[:, 1] - 0.05) < 0.015)
     assert left.sum() == 2
-    np.testing.assert_allclose(normal[left], np.broadcast_to([-1.0, 0.0], normal[left].shape),
-                               atol=1e-10)
+    np.testing.assert_allclose(
+        normal[left], np.broadcast_to([-1.0, 0.0], normal[left].shape), atol=1e-10
+    )
     np.testing.assert_allclose(np.linalg.norm(normal[surface], axis=1), 1.0, rtol=1e-12)

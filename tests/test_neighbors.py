@@ -75,7 +75,8 @@ def tank():
     x[:nf] += np.random.default_rng(0).uniform(-0.2, 0.2, (nf, 2)) * D
     x = jnp.asarray(x)
     nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts))
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
     points = np.asarray(neighbors.union_positions(x, scene.boundary, facts))
     return scene, x, nbrs, points
 
@@ -88,9 +89,8 @@ def test_union_point_set_layout(tank):
     # shifted into [0, box) and the markers lie on the tank surface
     assert np.all(points >= 0.0) and np.all(points < np.asarray(facts.box))
     mk = np.asarray(neighbors.markers(x, scene.boundary, facts))
-    np.testing.assert_allclose(points[facts.n_particles:], mk - np.asarray(facts.origin))
-    on_surface = (np.isclose(mk[:, 0], 0.0) | np.isclose(mk[:, 0], 0.16)
-                  | np.isclose(mk[:, 1], 0.0))
+    np.testing.assert_allclose(points[facts.n_particles :], mk - np.asarray(facts.origin))
+    on_surface = np.isclose(mk[:, 0], 0.0) | np.isclose(mk[:, 0], 0.16) | np.isclose(mk[:, 1], 0.0)
     assert on_surface.all()
 
 
@@ -147,8 +147,9 @@ def test_fluid_pairs_geometry_matches_brute_force(tank):
         ji = j[i][valid[i]]
         assert set(ji) == expected
         np.testing.assert_allclose(pairs.rij[i][valid[i]], xn[i] - xn[ji], atol=1e-15)
-        np.testing.assert_allclose(pairs.w[i][valid[i]], kernels.w(r[ji], facts.h, 2),
-                                   rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(
+            pairs.w[i][valid[i]], kernels.w(r[ji], facts.h, 2), rtol=1e-10, atol=1e-12
+        )
     # padded pairs carry zero weights
     assert np.all(pairs.w[~valid] == 0.0)
     assert np.all(pairs.gw[~valid] == 0.0)
@@ -181,7 +182,8 @@ def test_overflow_is_flagged_when_particles_are_packed(tank):
     assert not bool(neighbors.overflowed(nbrs))
     # a fresh allocation fits again
     fresh = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(packed, scene.boundary, facts))
+        neighbors.union_positions(packed, scene.boundary, facts)
+    )
     assert not bool(neighbors.overflowed(fresh))
     assert fresh.idx.shape[1] > nbrs.idx.shape[1]
 
@@ -190,7 +192,8 @@ def test_capacity_multiplier_sets_the_buffer(tank):
     scene, x, nbrs, points = tank
     facts = scene.facts
     tight = neighbors.neighbor_fn(facts, capacity_multiplier=1.0).allocate(
-        neighbors.union_positions(x, scene.boundary, facts))
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
     counts = (np.asarray(tight.idx) < points.shape[0]).sum(axis=1)
     assert tight.idx.shape[1] == counts.max()  # exactly full
     assert nbrs.idx.shape[1] == int(counts.max() * 1.3)
@@ -207,7 +210,8 @@ def periodic():
     facts = scene.facts
     x = scene.particles.x
     nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts))
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
     return scene, x, nbrs
 
 

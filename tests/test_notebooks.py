@@ -17,12 +17,12 @@ def _run_notebook(path: Path, cwd: Path, monkeypatch):
     monkeypatch.setenv("PORISPH_NB_DX", "0.04")
     monkeypatch.setenv("PORISPH_NB_TEND", "0.1")
     pythonpath = os.environ.get("PYTHONPATH")
-    monkeypatch.setenv("PYTHONPATH",
-                       str(ROOT) + (os.pathsep + pythonpath if pythonpath else ""))
+    monkeypatch.setenv("PYTHONPATH", str(ROOT) + (os.pathsep + pythonpath if pythonpath else ""))
     nb = nbformat.read(path, as_version=4)
     # kernel "python3" with ipykernel in this environment starts sys.executable
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(cwd)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}
+    )
     client.execute()  # raises CellExecutionError on the first failing cell
     return nb
 
@@ -31,8 +31,11 @@ def test_quickstart_runs(tmp_path, monkeypatch):
     nb = _run_notebook(NOTEBOOKS / "quickstart.ipynb", tmp_path, monkeypatch)
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.output_type == "error"]
-    images = [o for o in outputs if o.output_type in ("display_data", "execute_result")
-              and "image/png" in o.get("data", {})]
+    images = [
+        o
+        for o in outputs
+        if o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
+    ]
     assert images, "the notebook drew no figure"
     text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
     assert "wall_s" in text and "particles" in text

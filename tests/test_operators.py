@@ -41,8 +41,7 @@ def lattice_moment(dim: int, h_over_d: float = 1.2) -> float:
     pts, r = pts[r > 0], r[r > 0]
     q = r / h_over_d
     sig = kernels.sigma(dim, h_over_d)
-    dwdr = sig / h_over_d * np.where(q < 1, -3 * q + 2.25 * q**2,
-                                     -0.75 * np.maximum(2 - q, 0) ** 2)
+    dwdr = sig / h_over_d * np.where(q < 1, -3 * q + 2.25 * q**2, -0.75 * np.maximum(2 - q, 0) ** 2)
     return float(np.sum(pts[:, 0] ** 2 * -dwdr / r))
 
 
@@ -187,8 +186,9 @@ def test_viscous_term_of_quadratic_velocity(dim):
     lap_p = np.asarray(laplacian(u[:, 0], u[:, 0], lat.vol, lat.pairs))[lat.inner]
     # the viscous term has the opposite sign convention of F (U_i - U_j) but the same F
     np.testing.assert_allclose(visc, nu * lap_p[:, None] * np.asarray(c), rtol=1e-10)
-    np.testing.assert_allclose(visc, np.broadcast_to(nu * 2.0 * dim * np.asarray(c), visc.shape),
-                               rtol=0.03)
+    np.testing.assert_allclose(
+        visc, np.broadcast_to(nu * 2.0 * dim * np.asarray(c), visc.shape), rtol=0.03
+    )
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -198,8 +198,9 @@ def test_symmetric_gradient_of_linear_field(dim):
     c = np.random.default_rng(10 + dim).standard_normal(dim)
     p = lat.x @ jnp.asarray(c) + 2.0
     grad = np.asarray(gradient_symmetric(p, p, lat.vol, lat.pairs))[lat.inner]
-    np.testing.assert_allclose(grad, np.broadcast_to(lattice_moment(dim) * c, grad.shape),
-                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        grad, np.broadcast_to(lattice_moment(dim) * c, grad.shape), rtol=1e-9, atol=1e-9
+    )
     np.testing.assert_allclose(grad, np.broadcast_to(c, grad.shape), rtol=0.02, atol=1e-12)
 
 
@@ -233,16 +234,17 @@ def test_shepard_of_constant_is_exact(dim):
     n = lat.facts.n_fluid
     val = shepard(jnp.full((n,), 7.25), lat.vol, lat.pairs)
     np.testing.assert_allclose(val, 7.25, rtol=1e-13)
-    vec = shepard(jnp.broadcast_to(jnp.arange(1.0, dim + 1.0), (n, dim)),
-                            lat.vol, lat.pairs)
-    np.testing.assert_allclose(vec, np.broadcast_to(np.arange(1.0, dim + 1.0), (n, dim)),
-                               rtol=1e-13)
+    vec = shepard(jnp.broadcast_to(jnp.arange(1.0, dim + 1.0), (n, dim)), lat.vol, lat.pairs)
+    np.testing.assert_allclose(
+        vec, np.broadcast_to(np.arange(1.0, dim + 1.0), (n, dim)), rtol=1e-13
+    )
 
 
 def test_shepard_with_no_neighbour_is_zero():
     lat = lattice(2, periodic=False)
-    empty = dataclasses.replace(lat.pairs, valid=jnp.zeros_like(lat.pairs.valid),
-                                w=jnp.zeros_like(lat.pairs.w))
+    empty = dataclasses.replace(
+        lat.pairs, valid=jnp.zeros_like(lat.pairs.valid), w=jnp.zeros_like(lat.pairs.w)
+    )
     val = shepard(jnp.ones((lat.facts.n_fluid,)), lat.vol, empty)
     assert np.all(np.asarray(val) == 0.0)
 
@@ -288,8 +290,8 @@ def test_correction_matrix_inside_and_at_a_face_of_a_free_block(dim):
     np.testing.assert_allclose(inner, np.broadcast_to(np.eye(dim), inner.shape), atol=0.1)
     x0 = lat.x0
     face = np.isclose(x0[:, 0], x0[:, 0].min()) & np.all(
-        (x0[:, 1:] > x0[:, 1:].min() + 1.9 * D) & (x0[:, 1:] < x0[:, 1:].max() - 1.9 * D),
-        axis=1)
+        (x0[:, 1:] > x0[:, 1:].min() + 1.9 * D) & (x0[:, 1:] < x0[:, 1:].max() - 1.9 * D), axis=1
+    )
     assert face.any()
     np.testing.assert_allclose(lmat[face, 0, 0], 0.5, atol=0.1)
     assert np.all(lmat[face, -1, -1] > lmat[face, 0, 0] + 0.15)

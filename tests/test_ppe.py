@@ -73,7 +73,8 @@ class Problem:
         mass = np.asarray(scene.particles.mass).copy()
         mass[:nf] *= rng.uniform(0.8, 1.2, nf)
         nbrs = neighbors.neighbor_fn(facts).allocate(
-            neighbors.union_positions(x, scene.boundary, facts))
+            neighbors.union_positions(x, scene.boundary, facts)
+        )
         assert not bool(neighbors.overflowed(nbrs))
         self.vol_f = np.asarray(mass[:nf]) / 1000.0
         self.singular = not facts.has_walls and not facts.free_surface
@@ -132,7 +133,8 @@ def test_pcg_converges_and_matches_dense_solve(tank):
     b = tank.rhs()
     inv_diag = 1.0 / tank.system.diag
     x, (iters, res) = jax.jit(ppe.pcg, static_argnums=(0, 5, 6))(
-        tank.mv, b, jnp.zeros_like(b), inv_diag, 1e-8, 1000, False)
+        tank.mv, b, jnp.zeros_like(b), inv_diag, 1e-8, 1000, False
+    )
     assert 0 < int(iters) < 1000
     assert float(res) <= 1e-8
     true_res = np.linalg.norm(np.asarray(b) - tank.matrix @ np.asarray(x)) / np.linalg.norm(b)
@@ -155,13 +157,15 @@ def test_pcg_matches_jax_cg_with_jacobi(tank):
     inv_diag = 1.0 / tank.system.diag
     x0 = jnp.zeros_like(b)
     ours, _ = ppe.pcg(tank.mv, b, x0, inv_diag, 1e-12, 1000)
-    theirs, _ = jax.scipy.sparse.linalg.cg(tank.mv, b, x0, tol=1e-12, maxiter=1000,
-                                           M=lambda v: inv_diag * v)
+    theirs, _ = jax.scipy.sparse.linalg.cg(
+        tank.mv, b, x0, tol=1e-12, maxiter=1000, M=lambda v: inv_diag * v
+    )
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-8 * float(jnp.max(jnp.abs(theirs))))
     # same algorithm and stopping rule: the same iterate at a loose tolerance too
     ours, _ = ppe.pcg(tank.mv, b, x0, inv_diag, 1e-4, 1000)
-    theirs, _ = jax.scipy.sparse.linalg.cg(tank.mv, b, x0, tol=1e-4, maxiter=1000,
-                                           M=lambda v: inv_diag * v)
+    theirs, _ = jax.scipy.sparse.linalg.cg(
+        tank.mv, b, x0, tol=1e-4, maxiter=1000, M=lambda v: inv_diag * v
+    )
     np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-8 * float(jnp.max(jnp.abs(theirs))))
 
 

@@ -12,13 +12,21 @@ from porisph_jax.scene import build_scene
 
 
 def _tank(dtype):
-    return parse_config({
-        "scene": {"name": "tank", "dim": 2, "dx": 0.04, "t_end": 0.05, "dt": 1e-3,
-                  "dtype": dtype},
-        "numerics": {"cg_rtol": 1e-6},
-        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.2]}],
-        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.2]}],
-    })
+    return parse_config(
+        {
+            "scene": {
+                "name": "tank",
+                "dim": 2,
+                "dx": 0.04,
+                "t_end": 0.05,
+                "dt": 1e-3,
+                "dtype": dtype,
+            },
+            "numerics": {"cg_rtol": 1e-6},
+            "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.2]}],
+            "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.2]}],
+        }
+    )
 
 
 def test_float32_matches_float64_on_a_tank_at_rest():

@@ -22,8 +22,9 @@ DT = 1e-3
 def _scene(velocity=(0.5, 0.0)):
     raw = {
         "scene": {"name": "sim", "dim": 2, "dx": 0.02, "dt": DT, "t_end": 1.0},
-        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.1, 0.1],
-                   "velocity": list(velocity)}],
+        "fluid": [
+            {"shape": "box", "min": [0.0, 0.0], "max": [0.1, 0.1], "velocity": list(velocity)}
+        ],
         "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.2]}],
     }
     return build_scene(config.parse_config(raw))
@@ -102,7 +103,8 @@ def test_tight_capacity_reallocates_and_finishes(scene, default_run):
 
 def test_nan_in_the_initial_state_is_refused_before_running(scene):
     bad = dataclasses.replace(
-        scene, particles=scene.particles.set(u=scene.particles.u.at[7, 0].set(jnp.nan)))
+        scene, particles=scene.particles.set(u=scene.particles.u.at[7, 0].set(jnp.nan))
+    )
     with pytest.raises(simulate.SimulationError) as info:
         simulate.run(bad, 0.01, chunk_steps=5)
     message = str(info.value)
@@ -115,8 +117,10 @@ def test_nan_during_the_run_names_step_field_particle_and_keeps_last_good(scene)
     # of the second chunk): run one clean chunk, then continue with a poisoned gravity
     clean = simulate.run(scene, 5e-3, chunk_steps=5)
     restart = dataclasses.replace(
-        scene, particles=clean.particles,
-        params=scene.params.set(gravity=scene.params.gravity.at[0].set(jnp.nan)))
+        scene,
+        particles=clean.particles,
+        params=scene.params.set(gravity=scene.params.gravity.at[0].set(jnp.nan)),
+    )
     with pytest.raises(simulate.SimulationError) as info:
         simulate.run(restart, 5e-3, chunk_steps=5)
     message = str(info.value)
@@ -153,12 +157,15 @@ def test_reallocation_grows_the_buffer_until_the_chunk_fits():
     # a falling block that packs against the floor inside one chunk: with no spare
     # capacity the buffer must grow on each reallocation (it used to be reallocated at
     # the same size forever)
-    cfg = config.parse_config({
-        "scene": {"name": "pack", "dim": 2, "dx": 0.02, "t_end": 0.05, "dt": 1e-3},
-        "fluid": [{"shape": "box", "min": [0.1, 0.0], "max": [0.2, 0.06],
-                   "velocity": [0.0, -10.0]}],
-        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.2]}],
-    })
+    cfg = config.parse_config(
+        {
+            "scene": {"name": "pack", "dim": 2, "dx": 0.02, "t_end": 0.05, "dt": 1e-3},
+            "fluid": [
+                {"shape": "box", "min": [0.1, 0.0], "max": [0.2, 0.06], "velocity": [0.0, -10.0]}
+            ],
+            "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.2]}],
+        }
+    )
     scene = build_scene(cfg)
     try:
         result = simulate.run(scene, 0.05, chunk_steps=50, capacity_multiplier=1.0)

@@ -38,7 +38,8 @@ def _scene(*, walls=True, free_surface=True, turbulence=True, periodic=False, de
 def _nbrs(scene):
     facts = scene.facts
     return neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(scene.particles.x, scene.boundary, facts))
+        neighbors.union_positions(scene.particles.x, scene.boundary, facts)
+    )
 
 
 def _sub_jaxprs(params):
@@ -68,7 +69,8 @@ def traced(**flags) -> Counter:
     if key not in _TRACES:
         scene = _scene(**flags)
         jaxpr = jax.make_jaxpr(make_step(scene.facts))(
-            scene.particles, _nbrs(scene), scene.boundary, scene.params)
+            scene.particles, _nbrs(scene), scene.boundary, scene.params
+        )
         _TRACES[key] = primitive_counts(jaxpr.jaxpr)
     return _TRACES[key]
 

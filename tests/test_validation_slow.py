@@ -13,8 +13,9 @@ from porisph_jax import cases
 @pytest.mark.parametrize("name", ["hydrostatic", "dam_break", "hydrostatic_3d"])
 def test_case_passes(name):
     res = cases.run_case(name, progress=False)
-    failed = {k: (res["metrics"][k], res["thresholds"][k]) for k, ok in res["checks"].items()
-              if not ok}
+    failed = {
+        k: (res["metrics"][k], res["thresholds"][k]) for k, ok in res["checks"].items() if not ok
+    }
     assert res["passed"], f"{name}: metric (value, threshold) failing: {failed}"
 
 

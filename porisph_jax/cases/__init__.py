@@ -48,7 +48,8 @@ def reference_root() -> Path:
             return c
     raise FileNotFoundError(
         "reference data not found: set PORISPH_REFERENCE to the folder holding "
-        "dam_break/ and liu1999_porous_dam_break/ (the project's shared/reference)")
+        "dam_break/ and liu1999_porous_dam_break/ (the project's shared/reference)"
+    )
 
 
 def run_case(name: str, dx: float | None = None, progress: bool = True) -> dict:
@@ -59,8 +60,7 @@ def run_case(name: str, dx: float | None = None, progress: bool = True) -> dict:
     return module.run(load_case(name), dx=dx, progress=progress)
 
 
-def record(cfg, scene, result, metrics: dict, thresholds: dict, checks: dict,
-           solver: dict) -> dict:
+def record(cfg, scene, result, metrics: dict, thresholds: dict, checks: dict, solver: dict) -> dict:
     """The JSON record of a validation run."""
     return {
         "case": cfg.scene.name,

@@ -45,11 +45,17 @@ def run(cfg, dx=None, progress=True) -> dict:
     samples = []
 
     def probe(particles, stats):
-        samples.append((float(particles.t), front_position(np.asarray(particles.x[:nf]),
-                                                           cfg.scene.dx)))
+        samples.append(
+            (float(particles.t), front_position(np.asarray(particles.x[:nf]), cfg.scene.dx))
+        )
 
-    result = simulate.run(scene, cfg.scene.t_end, chunk_steps=job.chunk_steps(cfg),
-                          observers=(probe,), progress=progress)
+    result = simulate.run(
+        scene,
+        cfg.scene.t_end,
+        chunk_steps=job.chunk_steps(cfg),
+        observers=(probe,),
+        progress=progress,
+    )
     t_sph, x_sph = np.asarray(samples).T
     scale = np.sqrt(2.0 * g / width)
     keep = (ref[:, 0] * scale <= float(val["T_max"])) & (ref[:, 0] <= t_sph[-1])
@@ -63,7 +69,6 @@ def run(cfg, dx=None, progress=True) -> dict:
     }
     thresholds = {"front_rms": val["front_rms_max"], "volume_drift": val["volume_drift_max"]}
     checks = {k: metrics[k] <= thresholds[k] for k in thresholds}
-    out = record(cfg, scene, result, metrics, thresholds, checks,
-                 job.stats_summary(result, scene))
+    out = record(cfg, scene, result, metrics, thresholds, checks, job.stats_summary(result, scene))
     out["front_history"] = {"t": t_sph.tolist(), "x": x_sph.tolist()}
     return out

@@ -45,8 +45,13 @@ def run(cfg, dx=None, progress=True) -> dict:
             frames.append((np.asarray(particles.x[:nf]), np.asarray(particles.p[:nf])))
 
     x_start = np.asarray(scene.particles.x[:nf])
-    result = simulate.run(scene, cfg.scene.t_end, chunk_steps=job.chunk_steps(cfg),
-                          observers=(probe,), progress=progress)
+    result = simulate.run(
+        scene,
+        cfg.scene.t_end,
+        chunk_steps=job.chunk_steps(cfg),
+        observers=(probe,),
+        progress=progress,
+    )
     errors = [p - rho * g * (depth - x[:, -1]) for x, p in frames]
     rms = float(np.mean([np.sqrt(np.mean(e**2)) for e in errors]) / (rho * g * depth))
     t = np.arange(1, result.steps + 1) * cfg.scene.dt
@@ -55,10 +60,11 @@ def run(cfg, dx=None, progress=True) -> dict:
     x_end = np.asarray(result.particles.x[:nf])
     drift = abs(surface_height(x_end, cfg.scene.dx) - surface_height(x_start, cfg.scene.dx))
     metrics = {"pressure_rms": rms, "speed_max_fraction": speed, "surface_drift": drift}
-    thresholds = {"pressure_rms": val["pressure_rms_max"],
-                  "speed_max_fraction": val["speed_max_fraction"],
-                  "surface_drift": val["surface_drift_max"]}
+    thresholds = {
+        "pressure_rms": val["pressure_rms_max"],
+        "speed_max_fraction": val["speed_max_fraction"],
+        "surface_drift": val["surface_drift_max"],
+    }
     judged = val.get("judge", list(thresholds))
     checks = {k: metrics[k] <= thresholds[k] for k in judged}
-    return record(cfg, scene, result, metrics, thresholds, checks,
-                  job.stats_summary(result, scene))
+    return record(cfg, scene, result, metrics, thresholds, checks, job.stats_summary(result, scene))
