@@ -68,33 +68,25 @@ def wall_divergence_velocity(u_star_all, u_old_all, vol_all, mpairs, boundary):
     return star - jnp.sum(old * boundary.normal, axis=-1, keepdims=True) * boundary.normal
 
 
-def normal_offset(x_rows, x_boundary_nbr, normal_nbr):
-    """s = n_j . (x_i - x_j): normal distance from boundary particle j up to fluid i."""
-    return jnp.sum(normal_nbr * (x_rows - x_boundary_nbr), axis=-1)
-
-
 def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
-    """Boundary-particle pressure after the solve (§6, with the offset of §5):
+    """Boundary-particle pressure after the solve (§6, with the carry of §5):
 
-        P_j = < P_i - rho (f_J . n_j) n_j . (x_i - x_j) >_J
+        P_j = sum_i V_i W_Ji (P_i + rho f_J . (x_j - x_i)) / max(sum_i V_i W_Ji, wet_sum_J)
 
-    i.e. ``<P>_J - d_j rho <f>_J . n_j`` with every fluid pressure first carried along
-    the normal to the marker by the Neumann gradient dP/dn = rho f . n. [beyond the
-    thesis] The thesis takes the plain Shepard mean <P>_J, which is biased low by
-    rho |g| times the mean height of the fluid neighbours above the marker (~ d); with
-    the offset a fluid at rest gets exactly hydrostatic wall pressures. The mean is
-    normalised by max(sum_i V_i W_Ji, wet_sum_J): a submerged marker gets its Shepard
-    value, one that sees less fluid than it would submerged (above or at the free
-    surface, where the rest of its support is air at P = 0) counts the air as P = 0.
-    Without that, wall particles above the water carry the pressure of the fluid
-    below them and push the fluid at the wall-surface corner.
+    The plain-Shepard form of the thesis, ``<P>_J - d_j rho <f>_J . n_j``, is this with
+    every fluid pressure taken at its own height: biased low by rho |g| times the mean
+    height of the fluid neighbours above the marker (~ d). [beyond the thesis] Each
+    fluid pressure is first carried to x_j with the gradient rho f (Adami et al. 2012),
+    exact for a fluid at rest. The mean is normalised by max(sum_i V_i W_Ji, wet_sum_J):
+    a submerged marker gets its Shepard value, one that sees less fluid than it would
+    submerged (above or at the free surface, where the rest of its support is air at
+    P = 0) counts the air as P = 0. Without that, wall particles above the water carry
+    the pressure of the fluid below them and push the fluid at the wall-surface corner.
     """
     x_wall = x_all[-boundary.dist.shape[0] :]
-    fn = jnp.sum(force_marker * boundary.normal, axis=-1)
-    s = normal_offset(
-        operators.gather(x_all, mpairs), x_wall[:, None, :], boundary.normal[:, None, :]
-    )
-    carried = operators.gather(p_all, mpairs) - rho * fn[:, None] * s
+    xi = operators.gather(x_all, mpairs)
+    carry = jnp.sum(force_marker[:, None, :] * (x_wall[:, None, :] - xi), axis=-1)
+    carried = operators.gather(p_all, mpairs) + rho * carry
     weight = operators.gather(vol_all, mpairs) * mpairs.w
     total = jnp.maximum(jnp.sum(weight, axis=1), boundary.wet_sum)
     has = total > 0.0

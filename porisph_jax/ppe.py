@@ -77,21 +77,23 @@ def matvec(system: System, p):
     return system.diag * p - jnp.sum(system.coef * p[system.j], axis=1)
 
 
-def neumann_rhs(x_rows, x_all, vol_all, pairs, is_fluid_nbr, normal_all, force_marker_all, rho):
-    """Known part of the Neumann wall terms of row i (§5):
+def neumann_rhs(x_rows, x_all, vol_all, pairs, is_fluid_nbr, force_marker_all, rho):
+    """Known part of the wall terms of row i (§5):
 
-        sum_{j boundary} 2 V_j F_ij rho (f_J . n_j) s_ij,   s_ij = n_j . (x_i - x_j).
+        sum_{j boundary} 2 V_j F_ij rho f_J . (x_i - x_j)
 
-    [beyond the thesis] METHOD.md §5 writes P_j = (1 - beta_N) P_i - d_j rho f_J . n_j,
-    i.e. s_ij = d_j, which treats P_i as the surface pressure: the Neumann flux is then
-    cut by d_j / (d_j + distance of i to the wall) and a tank at rest starts with ~40 %
-    of its hydrostatic pressure. With s_ij the pressure is carried from x_i to x_j along
-    the normal, exact for dP/dn = rho f . n; the matrix is unchanged (still symmetric).
+    i.e. the boundary particle takes P_j = (1 - beta_N) P_i + rho f_J . (x_j - x_i).
+    [beyond the thesis] METHOD.md §5 writes P_j = (1 - beta_N) P_i - d_j rho f_J . n_j:
+    that treats P_i as the surface pressure (the flux is cut by d_j / (d_j + distance
+    of i to the wall), and a tank at rest starts with ~40 % of its hydrostatic
+    pressure), and it carries no pressure along a wall, so a side-wall particle below
+    or above i gets P_i: in 3D the tank's vertical edges then start a slow convection
+    (0.05 m/s within 0.4 s). Carrying the pressure from x_i to x_j with the gradient
+    rho f (the wall pressure of Adami et al. 2012) is exact at rest for every wall
+    orientation and keeps dP/dn = rho f . n; the matrix is unchanged (still symmetric).
     """
-    normal = operators.gather(normal_all, pairs)
-    fn = jnp.sum(operators.gather(force_marker_all, pairs) * normal, axis=-1)
-    s = jnp.sum(normal * (x_rows[:, None, :] - operators.gather(x_all, pairs)), axis=-1)
-    term = 2.0 * operators.gather(vol_all, pairs) * pairs.f * rho * fn * s
+    carry = jnp.sum(operators.gather(force_marker_all, pairs) * pairs.rij, axis=-1)
+    term = 2.0 * operators.gather(vol_all, pairs) * pairs.f * rho * carry
     return jnp.sum(jnp.where(is_fluid_nbr, 0.0, term), axis=1)
 
 

@@ -131,7 +131,6 @@ def make_step(facts: SceneFacts, medium_fn=None):
                 vol_all,
                 pairs,
                 is_fluid_nbr,
-                _concat(jnp.zeros_like(u_f), boundary.normal, facts),
                 _concat(jnp.zeros_like(u_f), f_marker, facts),
                 rho,
             )
