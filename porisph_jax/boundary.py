@@ -58,8 +58,9 @@ def wall_divergence_velocity(u_star_all, u_old_all, vol_all, mpairs, boundary):
     predictor adds; what is left for the divergence to see is the normal velocity the
     fluid had at step n. Giving the boundary particles the slip/no-slip velocity of §6
     (zero normal velocity) counts the predictor's part twice: at rest a source
-    rho_w g / d sits in the first fluid layer, and the hydrostatic case at d = 10 mm
-    ends with a 1.7 % pressure error and particles at 6 % of sqrt(g H). Here, at rest,
+    rho_w g / d sits in the first fluid layer (with the normal-only wall carry the
+    hydrostatic case at d = 10 mm then ended with a 1.7 % pressure error and particles
+    at 6 % of sqrt(g H)). Here, at rest,
     v_j . n = UD* . n (no source), and impinging fluid has its normal velocity of step n
     cancelled. The slip/no-slip velocities of ``wall_velocity`` serve the viscous term.
     """
