@@ -77,7 +77,7 @@ def matvec(system: System, p):
     return system.diag * p - jnp.sum(system.coef * p[system.j], axis=1)
 
 
-def neumann_rhs(x_rows, x_all, vol_all, pairs, is_fluid_nbr, force_marker_all, rho):
+def neumann_rhs(vol_all, pairs, is_fluid_nbr, force_marker_all, rho):
     """Known part of the wall terms of row i (§5):
 
         sum_{j boundary} 2 V_j F_ij rho f_J . (x_i - x_j)

@@ -126,13 +126,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
             known = ppe.neumann_rhs(
-                x_f,
-                x,
-                vol_all,
-                pairs,
-                is_fluid_nbr,
-                _concat(jnp.zeros_like(u_f), f_marker, facts),
-                rho,
+                vol_all, pairs, is_fluid_nbr, _concat(jnp.zeros_like(u_f), f_marker, facts), rho
             )
             known = known - ppe.lagged_beta(p_f, vol_all, pairs, is_fluid_nbr, params.beta_n)
         else:
