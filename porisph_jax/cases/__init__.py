@@ -60,6 +60,19 @@ def run_case(name: str, dx: float | None = None, progress: bool = True) -> dict:
     return module.run(load_case(name), dx=dx, progress=progress)
 
 
+def simulate_case(cfg, scene, probe, progress: bool):
+    """Run a case's scene to its t_end with its chunking, calling ``probe`` per chunk."""
+    from porisph_jax import job, simulate
+
+    return simulate.run(
+        scene,
+        cfg.scene.t_end,
+        chunk_steps=job.chunk_steps(cfg),
+        observers=(probe,),
+        progress=progress,
+    )
+
+
 def record(cfg, scene, result, metrics: dict, thresholds: dict, checks: dict, solver: dict) -> dict:
     """The JSON record of a validation run."""
     return {

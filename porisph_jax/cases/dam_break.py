@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from porisph_jax import job, simulate
-from porisph_jax.cases import record, reference_root
+from porisph_jax import job
+from porisph_jax.cases import record, reference_root, simulate_case
 from porisph_jax.scene import build_scene
 
 
@@ -49,13 +49,7 @@ def run(cfg, dx=None, progress=True) -> dict:
             (float(particles.t), front_position(np.asarray(particles.x[:nf]), cfg.scene.dx))
         )
 
-    result = simulate.run(
-        scene,
-        cfg.scene.t_end,
-        chunk_steps=job.chunk_steps(cfg),
-        observers=(probe,),
-        progress=progress,
-    )
+    result = simulate_case(cfg, scene, probe, progress)
     t_sph, x_sph = np.asarray(samples).T
     scale = np.sqrt(2.0 * g / width)
     keep = (ref[:, 0] * scale <= float(val["T_max"])) & (ref[:, 0] <= t_sph[-1])

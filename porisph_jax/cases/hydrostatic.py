@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from porisph_jax import job, simulate
-from porisph_jax.cases import record
+from porisph_jax import job
+from porisph_jax.cases import record, simulate_case
 from porisph_jax.scene import build_scene
 
 
@@ -45,13 +45,7 @@ def run(cfg, dx=None, progress=True) -> dict:
             frames.append((np.asarray(particles.x[:nf]), np.asarray(particles.p[:nf])))
 
     x_start = np.asarray(scene.particles.x[:nf])
-    result = simulate.run(
-        scene,
-        cfg.scene.t_end,
-        chunk_steps=job.chunk_steps(cfg),
-        observers=(probe,),
-        progress=progress,
-    )
+    result = simulate_case(cfg, scene, probe, progress)
     errors = [p - rho * g * (depth - x[:, -1]) for x, p in frames]
     rms = float(np.mean([np.sqrt(np.mean(e**2)) for e in errors]) / (rho * g * depth))
     t = np.arange(1, result.steps + 1) * cfg.scene.dt
