@@ -10,10 +10,13 @@ with T = x_i + H_i n_i and H_i = 1.2 d / eps_i^(1/D).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 
 from porisph_jax import operators
+from porisph_jax.state import _pytree
 
 LAMBDA_SURFACE = 0.20
 LAMBDA_INTERIOR = 0.75
@@ -37,11 +40,30 @@ def outward_normal(lmat, vol_all, pairs, lam):
     return jnp.where(has[:, None], vec / jnp.where(has, norm, 1.0)[:, None], 0.0)
 
 
-def detect(vol_all, pairs, eps_rows, facts):
-    """Boolean (R,) free-surface flag for the fluid rows (§7)."""
+@_pytree
+@dataclass(frozen=True)
+class SurfaceGeometry:
+    """Per-row kernel geometry shared by detection and the surface gradient (§7).
+
+    lmat: (R, D, D) L_i; lam: (R,) its smallest eigenvalue; normal: (R, D) outward n_i.
+    """
+
+    lmat: jax.Array
+    lam: jax.Array
+    normal: jax.Array
+
+
+def surface_geometry(vol_all, pairs) -> SurfaceGeometry:
+    """L_i, lambda_i and n_i of the rows, computed once per step."""
     lmat = operators.correction_matrix(vol_all, pairs)
     lam = smallest_eigenvalue(lmat)
-    normal = outward_normal(lmat, vol_all, pairs, lam)
+    return SurfaceGeometry(lmat=lmat, lam=lam, normal=outward_normal(lmat, vol_all, pairs, lam))
+
+
+def detect(vol_all, pairs, eps_rows, facts, geometry: SurfaceGeometry | None = None):
+    """Boolean (R,) free-surface flag for the fluid rows (§7)."""
+    geometry = geometry if geometry is not None else surface_geometry(vol_all, pairs)
+    lam, normal = geometry.lam, geometry.normal
     big_h = 1.2 * facts.dx / eps_rows ** (1.0 / facts.dim)
     xji = -pairs.rij
     r = jnp.where(pairs.valid, pairs.r, jnp.inf)
@@ -54,7 +76,7 @@ def detect(vol_all, pairs, eps_rows, facts):
     return (lam <= LAMBDA_SURFACE) | ((lam <= LAMBDA_INTERIOR) & ~covered)
 
 
-def mirrored_gradient(grad_rows, vol_all, pairs):
+def mirrored_gradient(grad_rows, geometry: SurfaceGeometry):
     """Pressure gradient of free-surface particles: (G . n) / max(n.L.n, 1/2) n (R, D).
 
     [beyond the thesis] A free-surface particle (P_i = 0) has no neighbours on its air
@@ -68,8 +90,7 @@ def mirrored_gradient(grad_rows, vol_all, pairs):
     on a wall, whose support the wall particles fill, keeps n.L.n ~ 1 and is not doubled.
     n is the outward normal of §7.
     """
-    lmat = operators.correction_matrix(vol_all, pairs)
-    normal = outward_normal(lmat, vol_all, pairs, smallest_eigenvalue(lmat))
-    nln = jnp.einsum("ri,rij,rj->r", normal, lmat, normal)
+    normal = geometry.normal
+    nln = jnp.einsum("ri,rij,rj->r", normal, geometry.lmat, normal)
     scale = 1.0 / jnp.maximum(nln, 0.5)
     return (jnp.sum(grad_rows * normal, axis=-1) * scale)[:, None] * normal

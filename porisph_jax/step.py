@@ -103,7 +103,8 @@ def make_step(facts: SceneFacts, medium_fn=None):
 
         # Free surface (§7): Dirichlet rows.
         if facts.free_surface:
-            surface = free_surface.detect(vol_all, pairs, eps, facts)
+            geometry = free_surface.surface_geometry(vol_all, pairs)
+            surface = free_surface.detect(vol_all, pairs, eps, facts, geometry)
         else:
             surface = jnp.zeros((nf,), bool)
         interior = ~surface
@@ -159,7 +160,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs)
         if facts.free_surface:
             grad_p = jnp.where(
-                surface[:, None], free_surface.mirrored_gradient(grad_p, vol_all, pairs), grad_p
+                surface[:, None], free_surface.mirrored_gradient(grad_p, geometry), grad_p
             )
         u_new = u_star - scale * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
