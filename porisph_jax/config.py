@@ -12,7 +12,7 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
     [numerics]    alpha_r = 0.01, beta_n = 0.015, cg_rtol = 1e-8, cg_maxiter = 1000,
                   skin = 0.5 [dx], chunk = 50, free_surface = true, periodic = false,
                   marker_refine = 2 (porous markers per dx per axis),
-                  adaptive_dt = false, cfl = 0.2
+                  adaptive_dt = false, cfl = 0.2, density_correction = true
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -112,7 +112,9 @@ class NumericsSection:
     dx along each axis (markers at spacing dx / marker_refine, see ``scene``);
     adaptive_dt: recompute dt between chunks from the measured speed
     (:mod:`porisph_jax.timestep`); cfl: the Courant number C_cfl of the time-step bound
-    dt <= C_cfl hk / U_max."""
+    dt <= C_cfl hk / U_max; density_correction: the mass and density correction of
+    METHOD.md §3 (T3.12-T3.17; false: the uncorrected forms T2.38-T2.46, which differ
+    only where porosities differ, so it has no effect without porous media)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -125,6 +127,7 @@ class NumericsSection:
     marker_refine: int = 2
     adaptive_dt: bool = False
     cfl: float = 0.2
+    density_correction: bool = True
 
 
 @dataclass(frozen=True)
@@ -547,6 +550,7 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "marker_refine": _Key("int", "the porous markers per dx per axis", ints=(1, 2, 3, 4)),
     "adaptive_dt": _Key("bool", "the adaptive time step on/off"),
     "cfl": _Key("float", "the Courant number C_cfl [-]", lo=0.0, lo_open=True, hi=1.0),
+    "density_correction": _Key("bool", "the mass and density correction (§3) on/off"),
 }
 _BOX_KEY = {
     "min": _Key("vector", "the lower corner [m]"),

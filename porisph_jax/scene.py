@@ -530,6 +530,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         turbulence=cfg.physics.turbulence,
         porous=len(ps.porous_x) > 0,
         n_porous=len(ps.porous_x),
+        density_correction=bool(cfg.numerics.density_correction),
         skin=float(cfg.numerics.skin * d),
         cg_maxiter=int(cfg.numerics.cg_maxiter),
     )

@@ -56,6 +56,9 @@ class SceneFacts:
       turbulence: Smagorinsky eddy viscosity (METHOD.md §1).
       porous: porous terms (METHOD.md §1-4); False compiles none of them.
       n_porous: number of porous markers (``PorousMarkers``); > 0 exactly when porous.
+      density_correction: the mass and density correction of §3 (T3.12-T3.17); False
+        traces the uncorrected forms T2.38-T2.46 (only in porous scenes: without
+        porous media both are the same sums).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
     """
@@ -72,6 +75,7 @@ class SceneFacts:
     turbulence: bool = True
     porous: bool = False
     n_porous: int = 0
+    density_correction: bool = True
     skin: float = 0.0
     cg_maxiter: int = 1000
 

@@ -93,6 +93,15 @@ def make_step(facts: SceneFacts, medium_fn=None):
         vol_f = particles.mass[:nf] / (eps * rho)
         vol_all = _concat(vol_f, particles.mass[nf:] / rho, facts)
         is_fluid_nbr = pairs.j < nf
+        eps_all = _concat(eps, jnp.ones((facts.n_solid,), x.dtype), facts)
+        # §3: ``dpairs`` carry the weights of the density-dependent sums, ``row_scale``
+        # the PPE row scale that keeps M symmetric (V_i, or m_i / rho_w uncorrected).
+        uncorrected = facts.porous and not facts.density_correction
+        if uncorrected:
+            ratio = operators.density_ratio(eps, eps_all, pairs)
+            dpairs, row_scale = operators.uncorrected_pairs(pairs, ratio), vol_f * eps
+        else:
+            dpairs, row_scale = pairs, vol_f
         mpairs = neighbors.marker_pairs(x, boundary, nbrs_new, facts) if facts.has_walls else None
 
         def with_walls(v_f, rule=bc.wall_velocity):
@@ -104,14 +113,14 @@ def make_step(facts: SceneFacts, medium_fn=None):
 
         # Predictor (§4) with viscosity, Smagorinsky and (semi-implicit) drag.
         u_all = with_walls(u_f)
-        eps_all = _concat(eps, jnp.ones((facts.n_solid,), x.dtype), facts)
         nu_e = jnp.full((nf,), params.nu, x.dtype)
         if facts.turbulence:
             u_int = u_all / eps_all[:, None]
-            nu_e = nu_e + eddy_viscosity(u_int[:nf], u_int, vol_all, pairs, params, facts)
+            nu_e = nu_e + eddy_viscosity(u_int[:nf], u_int, vol_all, dpairs, params, facts)
         nu_e = nu_e / eps
         nu_j = operators.gather(_concat(nu_e, _boundary_zeros(facts, nu_e), facts), pairs)
-        nu_pair = nu_e[:, None] + jnp.where(is_fluid_nbr, nu_j, nu_e[:, None])
+        nu_j = jnp.where(is_fluid_nbr, nu_j, nu_e[:, None])
+        nu_pair = nu_e[:, None] + (ratio * nu_j if uncorrected else nu_j)
         visc = operators.viscous(u_f, u_all, nu_pair, vol_all, pairs)
         accel = params.gravity + visc
         scale = (eps * dt / cr)[:, None]
@@ -136,8 +145,8 @@ def make_step(facts: SceneFacts, medium_fn=None):
         u_star_all = with_walls(
             u_star, lambda v, vol, mp, b: bc.wall_divergence_velocity(v, u_all, vol, mp, b)
         )
-        div_star = operators.divergence(u_star, u_star_all, vol_all, pairs)
-        ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
+        div_star = operators.divergence(u_star, u_star_all, vol_all, dpairs)
+        ksum = operators.kernel_sum(vol_f, vol_all, dpairs, facts)
         if facts.free_surface:
             surf_all = _concat(surface, jnp.zeros((facts.n_solid,), bool), facts)
             near_surface = jnp.any(pairs.valid & operators.gather(surf_all, pairs), axis=1)
@@ -149,16 +158,16 @@ def make_step(facts: SceneFacts, medium_fn=None):
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
             known = ppe.neumann_rhs(
-                vol_all, pairs, is_fluid_nbr, _concat(jnp.zeros_like(u_f), f_marker, facts), rho
+                vol_all, dpairs, is_fluid_nbr, _concat(jnp.zeros_like(u_f), f_marker, facts), rho
             )
-            known = known - ppe.lagged_beta(p_f, vol_all, pairs, is_fluid_nbr, params.beta_n)
+            known = known - ppe.lagged_beta(p_f, vol_all, dpairs, is_fluid_nbr, params.beta_n)
         else:
             known = jnp.zeros_like(src)
         singular = not facts.has_walls and not facts.free_surface
         system = ppe.build_system(
-            vol_f, vol_all, pairs, interior, is_fluid_nbr, params.beta_n, singular
+            row_scale, vol_all, dpairs, interior, is_fluid_nbr, params.beta_n, singular
         )
-        b = jnp.where(interior, -vol_f * (src - known), 0.0)
+        b = jnp.where(interior, -row_scale * (src - known), 0.0)
         p_new, (iters, residual) = ppe.solve(
             system, b, jnp.where(interior, p_f, 0.0), params.cg_rtol, facts.cg_maxiter
         )
@@ -179,7 +188,10 @@ def make_step(facts: SceneFacts, medium_fn=None):
             u_wall = particles.u[nf:]
 
         # Corrector and position update (§4).
-        grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs)
+        if uncorrected:
+            grad_p = operators.gradient_uncorrected(p_new, p_all, vol_all, pairs, ratio)
+        else:
+            grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs)
         if facts.porous:
             grad_p = grad_p / moment[:, None]
         if facts.free_surface:
@@ -190,7 +202,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
 
         u_new_all = with_walls(u_new)
-        div_new = operators.divergence(u_new, u_new_all, vol_all, pairs)
+        div_new = operators.divergence(u_new, u_new_all, vol_all, dpairs)
         speed = jnp.linalg.norm(u_new, axis=-1) / eps
         finite = (
             jnp.all(jnp.isfinite(x_new), axis=-1)

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from porisph_jax import config, free_surface, neighbors, ppe
+from porisph_jax import config, free_surface, neighbors, operators, ppe
 from porisph_jax.scene import build_scene
 
 D = 0.01
@@ -245,3 +245,34 @@ def test_solve_gradient_wrt_operator_matches_finite_difference(tank):
     eps = 1e-5
     fd = float((f(beta + eps) - f(beta - eps)) / (2 * eps))
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
+
+
+def test_uncorrected_operator_is_symmetric_with_mass_row_scale(tank):
+    # without the mass and density correction the Laplacian weight is
+    # m_j (1/rho_hat_i + 1/rho_hat_j) (T2.39): rows scaled by m_i / rho_w = V_i eps_i
+    # (``step``'s row_scale) make it symmetric, m_i m_j (1/rho_hat_i + 1/rho_hat_j)
+    scene = _scene(False)
+    facts, nf = scene.facts, scene.facts.n_fluid
+    rng = np.random.default_rng(5)
+    x = np.asarray(scene.particles.x).copy()
+    x[:nf] += rng.uniform(-0.1, 0.1, (nf, 2)) * D
+    x = jnp.asarray(x)
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    pairs = neighbors.fluid_pairs(x, nbrs, facts)
+    eps = jnp.asarray(rng.uniform(0.4, 1.0, nf))
+    eps_all = jnp.concatenate([eps, jnp.ones(facts.n_solid)])
+    vol = scene.particles.mass / (1000.0 * eps_all)
+    ratio = operators.density_ratio(eps, eps_all, pairs)
+    plain = operators.uncorrected_pairs(pairs, ratio)
+    interior = jnp.ones(nf, bool)
+
+    def asymmetry(row_scale):
+        m = np.asarray(
+            _dense(ppe.build_system(row_scale, vol, plain, interior, pairs.j < nf, BETA_N))
+        )
+        return np.max(np.abs(m - m.T)) / np.max(np.abs(m))
+
+    assert asymmetry(vol[:nf] * eps) <= 1e-12
+    assert asymmetry(vol[:nf]) > 1e-2  # the corrected row scale V_i does not do it

@@ -21,6 +21,7 @@ CASES = {
     "dam_break": "porisph_jax.cases.dam_break",
     "forchheimer_column": "porisph_jax.cases.forchheimer_column",
     "porous_column": "porisph_jax.cases.porous_column",
+    "water_clock": "porisph_jax.cases.water_clock",
 }
 
 

@@ -9,8 +9,9 @@ Metrics, over the frames of the last ``average_last`` seconds (time averages):
   floor), <.> the time average of each particle's head over the frames;
 - also reported: the same head errors inside the material (z < its top), the worst
   step's max |div U|, and the water-volume drift sum(m / rho_w) over the run.
-The run without the mass and density correction that the issue also asks for is not
-available yet (the uncorrected operators of T2.38-T2.46 are not implemented).
+With ``uncorrected = true`` in ``[validation]`` the case runs a second time with
+``numerics.density_correction = false`` (the thesis' plain operators T2.38-T2.46) and
+reports the same metrics under ``metrics_uncorrected`` (reported, not judged).
 """
 
 from __future__ import annotations
@@ -28,9 +29,8 @@ def piezometric_head(x: np.ndarray, p: np.ndarray, rho: float, g: float, datum: 
     return p / (rho * g) + x[:, -1] - datum
 
 
-def run(cfg, dx=None, progress=True) -> dict:
-    cfg = job.with_resolution(cfg, dx)
-    job.enable_dtype(cfg)
+def measure(cfg, progress=True):
+    """Run the scene; returns (scene, result, metrics) (module docstring)."""
     val = cfg.validation
     scene = build_scene(cfg)
     nf, rho = scene.facts.n_fluid, cfg.physics.rho
@@ -61,10 +61,25 @@ def run(cfg, dx=None, progress=True) -> dict:
         "max_div_worst": float(np.max(result.stats["max_div"])),
         "volume_drift": float(abs(volume[-1] - volume[0]) / volume[0]),
     }
+    return scene, result, metrics
+
+
+def run(cfg, dx=None, progress=True) -> dict:
+    cfg = job.with_resolution(cfg, dx)
+    job.enable_dtype(cfg)
+    val = cfg.validation
+    scene, result, metrics = measure(cfg, progress)
     thresholds = {
         "water_top_error": val["water_top_error_max"],
         "head_mean_error": val["head_mean_error_max"],
         "head_max_error": val["head_max_error_max"],
     }
     checks = {k: metrics[k] <= thresholds[k] for k in thresholds}
-    return record(cfg, scene, result, metrics, thresholds, checks, job.stats_summary(result, scene))
+    out = record(cfg, scene, result, metrics, thresholds, checks, job.stats_summary(result, scene))
+    if val.get("uncorrected", False):
+        plain = cfg.override({"numerics.density_correction": False})
+        _, plain_result, plain_metrics = measure(plain, progress)
+        out["metrics_uncorrected"] = plain_metrics
+        out["solver_uncorrected"] = job.stats_summary(plain_result, scene)
+        out["wall_s_uncorrected"] = plain_result.wall_s
+    return out
