@@ -22,6 +22,7 @@ CASES = {
     "forchheimer_column": "porisph_jax.cases.forchheimer_column",
     "porous_column": "porisph_jax.cases.porous_column",
     "water_clock": "porisph_jax.cases.water_clock",
+    "liu1999": "porisph_jax.cases.liu1999",
 }
 
 

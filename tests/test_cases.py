@@ -1,0 +1,59 @@
+"""The measurement helpers of the validation cases (``porisph_jax.cases``), on particle
+sets whose answer is known by construction (a filled lattice, a given front)."""
+
+import numpy as np
+
+from porisph_jax.cases import load_case
+from porisph_jax.cases.hydrostatic import surface_height
+from porisph_jax.cases.liu1999 import eta_profile, load_profile
+from porisph_jax.cases.water_clock import crossing, front_height, water_above
+from porisph_jax.scene import porous_spacing
+
+D = 0.01
+
+
+def block(x0, x1, z0, z1, dx=D, dz=D):
+    """Cell-centred lattice filling [x0, x1] x [z0, z1]."""
+    xs = np.arange(x0 + dx / 2, x1 - 1e-12, dx)
+    zs = np.arange(z0 + dz / 2, z1 - 1e-12, dz)
+    return np.stack(np.meshgrid(xs, zs, indexing="ij"), -1).reshape(-1, 2)
+
+
+def test_surface_height_of_a_filled_block_is_its_top():
+    assert abs(surface_height(block(0.0, 0.2, 0.1, 0.37), D) - 0.37) < 1e-12
+
+
+def test_front_height_is_the_median_lowest_particle_and_ignores_a_drip():
+    x = block(0.0, 0.2, 0.25, 0.4)  # wetted down to 0.25 in every column
+    drip = np.array([[0.105, 0.05]])  # one particle fallen far ahead
+    assert abs(front_height(np.vstack([x, drip]), D, below=0.4) - 0.255) < 1e-12
+    # half the columns wetted deeper: the median moves to the deeper half's edge
+    deep = block(0.0, 0.12, 0.15, 0.25)
+    assert front_height(np.vstack([x, deep]), D, below=0.4) < 0.255
+    assert front_height(block(0.0, 0.2, 0.45, 0.6), D, below=0.4) == np.inf
+
+
+def test_water_above_and_crossing():
+    x = np.vstack(
+        [block(0.0, 0.2, 0.2, 0.4, dz=porous_spacing(0.5, D, 2)), block(0.0, 0.2, 0.4, 0.47)]
+    )
+    assert abs(water_above(x, D, top=0.4) - 0.07) < 1e-12
+    assert water_above(block(0.0, 0.2, 0.2, 0.4), D, top=0.4) == 0.0
+    t = np.array([0.0, 0.1, 0.2, 0.3])
+    y = np.array([np.inf, 0.3, 0.22, 0.18])
+    assert abs(crossing(t, y, 0.2) - 0.25) < 1e-12
+    assert np.isnan(crossing(t, y, 0.1))
+
+
+def test_liu1999_eta_of_the_initial_layout_matches_the_measured_t0_profile():
+    # the set-up of the case config laid as a lattice: eta equals the measured t = 0
+    # profile within the digitisation and a lattice cell (the README's consistency)
+    cfg = load_case("liu1999")
+    x = np.vstack([block(0.0, 0.28, 0.0, 0.24), block(0.28, 0.89, 0.0, 0.02)])
+    centres, eta = eta_profile(x, cfg)
+    ref = load_profile(cfg.validation["reference"], 0.0)
+    diff = np.interp(ref[:, 0], centres, eta) - ref[:, 1]
+    assert np.max(np.abs(diff)) < 0.012
+    inside = (centres > 0.3) & (centres < 0.59)
+    half = 0.5 * porous_spacing(cfg.porous[0].eps0, cfg.scene.dx, 2)
+    np.testing.assert_allclose(eta[inside], 0.015 + half)
