@@ -12,7 +12,8 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
     [numerics]    alpha_r = 0.01, beta_n = 0.015, cg_rtol = 1e-8, cg_maxiter = 1000,
                   skin = 0.5 [dx], chunk = 50, free_surface = true, periodic = false,
                   marker_refine = 2 (porous markers per dx per axis),
-                  adaptive_dt = false, cfl = 0.2, density_correction = true
+                  adaptive_dt = false, cfl = 0.2, density_correction = true,
+                  surface_pressure = "surface" (or "particle", the thesis' P = 0)
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -114,7 +115,10 @@ class NumericsSection:
     (:mod:`porisph_jax.timestep`); cfl: the Courant number C_cfl of the time-step bound
     dt <= C_cfl hk / U_max; density_correction: the mass and density correction of
     METHOD.md §3 (T3.12-T3.17; false: the uncorrected forms T2.38-T2.46, which differ
-    only where porosities differ, so it has no effect without porous media)."""
+    only where porosities differ, so it has no effect without porous media);
+    surface_pressure: where the free-surface condition P = 0 holds: "surface" (half a
+    particle spacing outside the free-surface particles, ``step.surface_dirichlet``) or
+    "particle" (at the free-surface particles, as in the thesis)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -128,6 +132,7 @@ class NumericsSection:
     adaptive_dt: bool = False
     cfl: float = 0.2
     density_correction: bool = True
+    surface_pressure: str = "surface"
 
 
 @dataclass(frozen=True)
@@ -551,6 +556,9 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "adaptive_dt": _Key("bool", "the adaptive time step on/off"),
     "cfl": _Key("float", "the Courant number C_cfl [-]", lo=0.0, lo_open=True, hi=1.0),
     "density_correction": _Key("bool", "the mass and density correction (§3) on/off"),
+    "surface_pressure": _Key(
+        "choice", "where P = 0 at a free surface", choices=("surface", "particle")
+    ),
 }
 _BOX_KEY = {
     "min": _Key("vector", "the lower corner [m]"),

@@ -76,13 +76,30 @@ def detect(vol_all, pairs, eps_rows, facts, geometry: SurfaceGeometry | None = N
     return (lam <= LAMBDA_SURFACE) | ((lam <= LAMBDA_INTERIOR) & ~covered)
 
 
+def dirichlet_value(force_rows, normal, vol_rows, rho, dim: int):
+    """Free-surface pressure P_i = rho max(0, -f_i . n_i) delta_i / 2, delta_i = V_i^(1/D).
+
+    [beyond the thesis] The thesis sets P = 0 on the free-surface particles. A particle
+    stands for a cell of size delta_i, so the water surface lies half a spacing outside
+    it: P = 0 there and the quasi-static gradient rho f carry the pressure to the
+    particle. With P = 0 at the particle the whole column's pressure is short by
+    rho g delta / 2, i.e. delta / (2 H) of rho g H: 1 % for d = 10 mm under 0.5 m, 3.3 %
+    for the 3D column (d = 20 mm, H = 0.3 m). ``n`` is the outward normal of §7; the
+    max(0, .) keeps the value >= 0 where the force points out of the fluid (overhangs,
+    the underside of a jet), where the particle keeps P = 0.
+    """
+    outward = -jnp.sum(force_rows * normal, axis=-1)
+    return rho * jnp.maximum(outward, 0.0) * 0.5 * vol_rows ** (1.0 / dim)
+
+
 def mirrored_gradient(grad_rows, geometry: SurfaceGeometry):
     """Pressure gradient of free-surface particles: (G . n) / max(n.L.n, 1/2) n (R, D).
 
-    [beyond the thesis] A free-surface particle (P_i = 0) has no neighbours on its air
-    side, so the §3 sum G = sum_j V_j (P_j + P_i) grad W_ij, which for a linear field is
-    L^T grad P, sees only the filled part of its support: under a flat surface n.L.n is
-    1/2 and the top layer feels half the hydrostatic gradient (it falls at g/2 and
+    [beyond the thesis] A free-surface particle has no neighbours on its air side, so
+    the difference sum G = sum_j V_j (P_j - P_i) grad W_ij (``operators.
+    gradient_difference``; the §3 symmetric sum is the same where P_i = 0), which for a
+    linear field is L^T grad P, sees only the filled part of its support: under a flat
+    surface n.L.n is 1/2 and the top layer feels half the hydrostatic gradient (it falls at g/2 and
     sinks into the next layer). Dividing the normal part by n.L.n restores it (the image
     P -> -P across the surface does the same); the tangential part is dropped, as P = 0
     along the surface demands. The divisor is capped at 1/2 (at most the mirror image's

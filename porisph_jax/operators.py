@@ -83,6 +83,13 @@ def gradient_uncorrected(p_rows, p_all, vol_all, pairs, ratio):
     return jnp.sum(coef[..., None] * pairs.gw, axis=1)
 
 
+def gradient_difference(p_rows, p_all, vol_all, pairs):
+    """sum_j V_j (P_j - P_i) grad W_ij = L_i^T grad P for linear P, shape (R, D): the
+    free-surface rows' gradient before ``free_surface.mirrored_gradient``."""
+    coef = gather(vol_all, pairs) * (gather(p_all, pairs) - p_rows[:, None])
+    return jnp.sum(coef[..., None] * pairs.gw, axis=1)
+
+
 def kernel_sum(vol_rows, vol_all, pairs, facts):
     """sum_j V_j W_ij with the self term V_i W(0), shape (R,) (§3 density, §5)."""
     w0 = kernels.sigma(facts.dim, facts.h)

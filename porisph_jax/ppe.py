@@ -10,8 +10,10 @@ Rows are scaled by -V_i so that the operator is symmetric positive definite:
 
 where the boundary terms come from the Neumann condition P_j = (1 - beta_N) P_i
 - d_j rho_w f_J . n_j, whose known part moves to the right-hand side. Free-surface rows
-are Dirichlet P = 0 (identity rows, no coupling). With neither walls nor a free surface
-(a periodic box) M is singular: the right-hand side and the iterate are kept zero-mean.
+are Dirichlet rows (identity rows holding the free-surface value, whose coupling to the
+interior rows is known and moves to the right-hand side: ``dirichlet_rhs``). With
+neither walls nor a free surface (a periodic box) M is singular: the right-hand side
+and the iterate are kept zero-mean.
 
 The solve is a preconditioned CG. JAX's ``jax.scipy.sparse.linalg.cg`` reports neither
 its iteration count nor its residual, which we record every step, so ``pcg`` is the same
@@ -70,6 +72,18 @@ def build_system(vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singu
         interior=interior,
         singular=singular,
     )
+
+
+def dirichlet_rhs(vol_rows, vol_all, pairs, interior, is_fluid_nbr, p_dirichlet):
+    """sum_{j Dirichlet} c_ij P_j of the interior rows (0 on Dirichlet rows), shape (R,):
+    the known part of the coupling to free-surface rows that hold P_j != 0, moved to the
+    right-hand side (same c_ij = -2 V_i V_j F_ij as ``build_system``)."""
+    n_rows = vol_rows.shape[0]
+    c = -2.0 * vol_rows[:, None] * operators.gather(vol_all, pairs) * pairs.f
+    j = jnp.where(is_fluid_nbr, pairs.j, n_rows)
+    dirichlet = jnp.concatenate([~interior, jnp.zeros((1,), bool)])[j]
+    p_j = jnp.concatenate([p_dirichlet, jnp.zeros((1,), p_dirichlet.dtype)])[j]
+    return jnp.where(interior, jnp.sum(jnp.where(dirichlet, c * p_j, 0.0), axis=1), 0.0)
 
 
 def matvec(system: System, p):

@@ -531,6 +531,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         porous=len(ps.porous_x) > 0,
         n_porous=len(ps.porous_x),
         density_correction=bool(cfg.numerics.density_correction),
+        surface_offset=cfg.numerics.surface_pressure == "surface",
         skin=float(cfg.numerics.skin * d),
         cg_maxiter=int(cfg.numerics.cg_maxiter),
     )

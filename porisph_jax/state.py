@@ -59,6 +59,8 @@ class SceneFacts:
       density_correction: the mass and density correction of §3 (T3.12-T3.17); False
         traces the uncorrected forms T2.38-T2.46 (only in porous scenes: without
         porous media both are the same sums).
+      surface_offset: the free-surface Dirichlet value is the hydrostatic pressure half a
+        spacing below the surface (``step.surface_dirichlet``); False: P = 0 (thesis).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
     """
@@ -76,6 +78,7 @@ class SceneFacts:
     porous: bool = False
     n_porous: int = 0
     density_correction: bool = True
+    surface_offset: bool = True
     skin: float = 0.0
     cg_maxiter: int = 1000
 

@@ -140,6 +140,14 @@ def make_step(facts: SceneFacts, medium_fn=None):
         else:
             surface = jnp.zeros((nf,), bool)
         interior = ~surface
+        if facts.free_surface and facts.surface_offset:
+            p_surface = jnp.where(
+                surface,
+                free_surface.dirichlet_value(force, geometry.normal, vol_f, rho, facts.dim),
+                0.0,
+            )
+        else:
+            p_surface = jnp.zeros((nf,), x.dtype)
 
         # Stabilised PPE (§5) with the Neumann wall condition.
         u_star_all = with_walls(
@@ -167,9 +175,12 @@ def make_step(facts: SceneFacts, medium_fn=None):
         system = ppe.build_system(
             row_scale, vol_all, dpairs, interior, is_fluid_nbr, params.beta_n, singular
         )
-        b = jnp.where(interior, -row_scale * (src - known), 0.0)
+        b = -row_scale * (src - known)
+        if facts.free_surface and facts.surface_offset:
+            b = b + ppe.dirichlet_rhs(row_scale, vol_all, dpairs, interior, is_fluid_nbr, p_surface)
+        b = jnp.where(interior, b, p_surface)
         p_new, (iters, residual) = ppe.solve(
-            system, b, jnp.where(interior, p_f, 0.0), params.cg_rtol, facts.cg_maxiter
+            system, b, jnp.where(interior, p_f, p_surface), params.cg_rtol, facts.cg_maxiter
         )
         # [beyond the thesis] no tension under a free surface: negative pressures are set
         # to 0 (as MPS and most free-surface ISPH codes do). A thin fast film over a wall
@@ -195,8 +206,13 @@ def make_step(facts: SceneFacts, medium_fn=None):
         if facts.porous:
             grad_p = grad_p / moment[:, None]
         if facts.free_surface:
+            grad_s = grad_p
+            if facts.surface_offset:
+                grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs)
+                if facts.porous:
+                    grad_s = grad_s / moment[:, None]
             grad_p = jnp.where(
-                surface[:, None], free_surface.mirrored_gradient(grad_p, geometry), grad_p
+                surface[:, None], free_surface.mirrored_gradient(grad_s, geometry), grad_p
             )
         u_new = u_star - scale * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)

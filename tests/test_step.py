@@ -7,6 +7,7 @@ without turbulence, no marker gathers without walls. Equations are counted recur
 through the sub-jaxprs (``while`` of the CG, ``custom_linear_solve``, ``pjit`` ...).
 """
 
+import dataclasses
 from collections import Counter
 
 import jax
@@ -128,18 +129,34 @@ def test_one_step_of_water_at_rest_stays_at_rest(at_rest):
     assert float(new.t) == pytest.approx(1e-3) and int(new.step) == 1
 
 
-def test_one_step_pressure_is_zero_on_the_surface_and_positive_below(at_rest):
+def test_one_step_surface_pressure_is_hydrostatic_half_a_cell_down(at_rest):
+    # the free surface lies d/2 above the top particles: their Dirichlet value is
+    # rho g d/2 where the outward normal is vertical (free_surface.dirichlet_value)
     scene, new, _, _ = at_rest
     nf = scene.facts.n_fluid
     x = np.asarray(scene.particles.x[:nf])
     p = np.asarray(new.p[:nf])
     top = np.isclose(x[:, 1], x[:, 1].max())
-    assert np.all(p[top] == 0.0)  # Dirichlet rows
-    assert np.all(p[~top] > 0.0)
+    half_cell = 1000.0 * 9.81 * D / 2
+    middle = top & (x[:, 1] > 0) & (np.abs(x[:, 0] - x[:, 0].mean()) < 2 * D)
+    np.testing.assert_allclose(p[middle], half_cell, rtol=1e-6)
+    assert np.all((p[top] >= 0.0) & (p[top] <= half_cell * (1 + 1e-9)))
+    assert np.all(p[~top] > half_cell)
     # deeper is higher: the mean pressure of each layer grows downwards
     layers = sorted(set(np.round(x[:, 1], 6)))
     means = [p[np.isclose(x[:, 1], z)].mean() for z in layers]
     assert np.all(np.diff(means) < 0.0)
+
+
+def test_one_step_pressure_is_zero_on_the_surface_particles_in_thesis_mode():
+    scene = _scene(walls=True, free_surface=True, turbulence=True, depth=0.1)
+    facts = dataclasses.replace(scene.facts, surface_offset=False)
+    new, _, stats = jax.jit(make_step(facts))(
+        scene.particles, _nbrs(scene), scene.boundary, scene.params
+    )
+    x, p = np.asarray(scene.particles.x[: facts.n_fluid]), np.asarray(new.p[: facts.n_fluid])
+    top = np.isclose(x[:, 1], x[:, 1].max())
+    assert np.all(p[top] == 0.0) and np.all(p[~top] > 0.0)
 
 
 def test_one_step_stats_are_finite_and_sensible(at_rest):

@@ -66,7 +66,7 @@ def run_case(name: str, dx: float | None = None, progress: bool = True) -> dict:
 
 def simulate_case(cfg, scene, probe, progress: bool):
     """Run a case's scene to its t_end with its chunking, calling ``probe`` per chunk."""
-    from porisph_jax import job, simulate
+    from porisph_jax import job, simulate, timestep
 
     return simulate.run(
         scene,
@@ -74,6 +74,7 @@ def simulate_case(cfg, scene, probe, progress: bool):
         chunk_steps=job.chunk_steps(cfg),
         observers=(probe,),
         progress=progress,
+        dt_control=timestep.dt_control(cfg) if cfg.numerics.adaptive_dt else None,
     )
 
 
