@@ -2,7 +2,7 @@
 
     porisph run [CONFIG] [--out DIR] [--dx D] [--t-end T] [--restart CHECKPOINT]
                 [--checkpoint-frames N]
-    porisph validate CASE [--dx D] [--json FILE]
+    porisph validate CASE [--dx D] [--json FILE] [--dtype float32|float64]
     porisph table [--results DIR]
 
 Errors in the input (config keys, missing files, a checkpoint of another scene or a
@@ -63,7 +63,7 @@ def _validate(args) -> int:
             f"porisph: unknown case '{args.case}'; known: {', '.join(cases.CASES)}", file=sys.stderr
         )
         return 2
-    res = cases.run_case(args.case, dx=args.dx, progress=not args.quiet)
+    res = cases.run_case(args.case, dx=args.dx, progress=not args.quiet, dtype=args.dtype)
     text = json.dumps(io.jsonable(res), indent=2)
     if args.json:
         io.atomic_write_text(args.json, text)
@@ -105,6 +105,11 @@ def main(argv=None) -> int:
     val.add_argument("case", help="case name")
     val.add_argument("--dx", type=float, help="particle spacing d [m] (dt scales with it)")
     val.add_argument("--json", help="write the result record to this file")
+    val.add_argument(
+        "--dtype",
+        choices=("float32", "float64"),
+        help="float type (default: the case's; float32 runs CG to at most 1e-5)",
+    )
     val.add_argument("--quiet", action="store_true")
     tab = sub.add_parser("table", help="render the validation table from result records")
     tab.add_argument("--results", default="benchmarks/results")

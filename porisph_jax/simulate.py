@@ -109,6 +109,7 @@ class RunResult:
 
 MAX_REALLOCATIONS = 8
 CFL_LIMIT = 1.0
+MAX_CFL_RETRIES = 6  # adaptive dt: redos of one chunk at a smaller step
 
 
 def _more(done, n_steps, particles, t_end, dt, dt_control) -> bool:
@@ -210,6 +211,8 @@ def run(
     ``SimulationError`` (with ``last_good`` and ``carry``) for a non-finite starting
     state, a non-finite value or a CFL number above ``CFL_LIMIT`` during the run, or a
     neighbour buffer that keeps overflowing after ``MAX_REALLOCATIONS`` reallocations.
+    With ``dt_control``, a chunk whose CFL number exceeds the limit is first redone from
+    its start at a smaller step (up to ``MAX_CFL_RETRIES`` times in a row).
     """
     facts, params, boundary = scene.facts, scene.params, scene.boundary
     if isinstance(start, Carry):
@@ -255,6 +258,7 @@ def run(
     outside: list[tuple[int, int]] = []
     ids = outside_ids(particles, facts)
     reallocations = 0
+    cfl_retries = 0
     done = first
     while _more(done, n_steps, particles, t_end, dt, dt_control):
         n = min(chunk_steps - done % chunk_steps, n_steps - done)
@@ -294,6 +298,14 @@ def run(
             )
         if stats.cfl.max() > CFL_LIMIT:
             k = int(np.argmax(stats.cfl > CFL_LIMIT))
+            if dt_control is not None and cfl_retries < MAX_CFL_RETRIES:
+                # adaptive: redo the chunk from its start at a step that keeps the
+                # measured speed below half the limit (a jet or splash that sped up
+                # within the chunk), never more than half the step that failed
+                cfl_retries += 1
+                speed = max(float(stats.max_speed[k]), 1e-30)
+                dt = min(0.5 * dt, 0.5 * CFL_LIMIT * facts.h / speed)
+                continue
             raise SimulationError(
                 f"CFL number {float(stats.cfl[k]):.3g} > {CFL_LIMIT} at step "
                 f"{int(particles.step) + k + 1} (max speed {float(stats.max_speed[k]):.3g} m/s, "
@@ -303,6 +315,7 @@ def run(
                 carry=last_good,
             )
         chunk_times.append(elapsed)
+        cfl_retries = 0
         particles, nbrs = new_p, new_nb
         done += n
         if dt_control is not None:

@@ -148,6 +148,22 @@ def test_absurd_time_step_is_stopped_by_the_cfl_check(scene):
         assert np.all(np.isfinite(np.asarray(getattr(last, name)))), name
 
 
+def test_adaptive_run_redoes_a_chunk_over_the_cfl_limit_at_a_smaller_step(scene):
+    # a control that always asks for dt = 0.1 s (CFL ~ 4 at 0.5 m/s): each chunk is
+    # redone from its start at a step that keeps the measured speed under half the
+    # limit, so the run finishes instead of stopping, at CFL <= 1 in every step
+    asked = []
+
+    def greedy(stats, dt):
+        asked.append(dt)
+        return 0.1
+
+    result = simulate.run(scene, 0.2, chunk_steps=5, dt_control=greedy)
+    assert float(result.particles.t) == pytest.approx(0.2)
+    assert np.all(result.stats["cfl"] <= simulate.CFL_LIMIT)
+    assert len(asked) >= 2 and max(asked) < 0.1  # every chunk ran at a reduced step
+
+
 def test_run_ends_at_t_end_with_a_shorter_last_chunk(scene):
     result = simulate.run(scene, 0.025, chunk_steps=10)
     assert result.steps == 25 and int(result.particles.step) == 25

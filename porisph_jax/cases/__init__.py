@@ -23,6 +23,7 @@ CASES = {
     "porous_column": "porisph_jax.cases.porous_column",
     "water_clock": "porisph_jax.cases.water_clock",
     "liu1999": "porisph_jax.cases.liu1999",
+    "robustness": "porisph_jax.cases.robustness",
 }
 
 
@@ -56,12 +57,28 @@ def reference_root() -> Path:
     )
 
 
-def run_case(name: str, dx: float | None = None, progress: bool = True) -> dict:
-    """Run a bundled case (optionally at another d) and return its result record."""
+F32_CG_RTOL = 1.0e-5  # the tightest CG tolerance float32 reaches reliably
+
+
+def in_dtype(cfg, dtype: str | None):
+    """The config in another float type; float32 loosens cg_rtol to ``F32_CG_RTOL``
+    (a float32 residual stalls near 1e-6 of |b|, and CG would run to its cap)."""
+    if dtype is None or dtype == cfg.scene.dtype:
+        return cfg
+    changes = {"scene.dtype": dtype}
+    if dtype == "float32":
+        changes["numerics.cg_rtol"] = max(cfg.numerics.cg_rtol, F32_CG_RTOL)
+    return cfg.override(changes)
+
+
+def run_case(
+    name: str, dx: float | None = None, progress: bool = True, dtype: str | None = None
+) -> dict:
+    """Run a bundled case (optionally at another d or float type); its result record."""
     import importlib
 
     module = importlib.import_module(CASES[name])
-    return module.run(load_case(name), dx=dx, progress=progress)
+    return module.run(in_dtype(load_case(name), dtype), dx=dx, progress=progress)
 
 
 def simulate_case(cfg, scene, probe, progress: bool):
