@@ -7,10 +7,11 @@ marker pairs of ``neighbors.marker_pairs``).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import kernels, operators
+from porisph_jax import kernels, neighbors, operators
 
 
 def wet_kernel_sum(markers, x_solid, vol_solid, dim: int, h: float, ksum_ref: float):
@@ -18,7 +19,7 @@ def wet_kernel_sum(markers, x_solid, vol_solid, dim: int, h: float, ksum_ref: fl
 
     s0 minus the boundary particles' share: s0 - sum_k V_k W(X_J - x_k), where the
     boundary particles fill the solid side of every support (three layers). Markers,
-    (Nb, D); returns (Nb,).
+    (Nb, D); returns (Nb,). (Markers next to thin walls: ``scene.thin_wet_sums``.)
     """
     from scipy.spatial import cKDTree
 
@@ -92,3 +93,31 @@ def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
     total = jnp.maximum(jnp.sum(weight, axis=1), boundary.wet_sum)
     has = total > 0.0
     return jnp.where(has, jnp.sum(weight * carried, axis=1) / jnp.where(has, total, 1.0), 0.0)
+
+
+def hold_at_thin_walls(x_old, x_new, u_new, walls):
+    """Keep every fluid particle on its side of the thin walls (METHOD.md §8):
+    (x, u, held), (n, D), (n, D), (n,) bool.
+
+    [beyond the thesis] A move x_old -> x_new that crosses thin wall w (the segment
+    test of ``neighbors.crossings``, so passing beyond a free end is no crossing) is
+    cut back along w's normal to the particle's old distance from the wall,
+    ``x = x_new + ((x_old - x_new) . n) n``, and the normal part of its velocity is
+    removed, ``u = u - (u . n) n`` (tangential motion kept). The thin wall's
+    particles repel the fluid through the pressure as any wall does, but a
+    free-surface particle (P = 0, the front of a surge) feels no wall pressure: in
+    front of an ordinary wall it sinks into the wall's layers, in front of a thin wall
+    it would come out on the other side, where the wall then pushes it away. Walls are
+    applied in order (a static loop over the W walls); ``held`` marks the particles
+    that were held this step.
+    """
+    held = jnp.zeros(x_new.shape[:1], bool)
+    for w in range(walls.origin.shape[0]):
+        one = jax.tree_util.tree_map(lambda a, w=w: a[w : w + 1], walls)
+        hit = neighbors.crossings(x_old, x_new, one)[:, 0]
+        n = walls.normal[w]
+        back = jnp.sum((x_old - x_new) * n, axis=-1)
+        x_new = jnp.where(hit[:, None], x_new + back[:, None] * n, x_new)
+        u_new = jnp.where(hit[:, None], u_new - jnp.sum(u_new * n, -1, keepdims=True) * n, u_new)
+        held = held | hit
+    return x_new, u_new, held

@@ -24,18 +24,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from porisph_jax.config import ConfigError, SceneConfig
+from porisph_jax.config import ConfigError, SceneConfig, ThinWallSpec
 
 TANK_LOSS_MAX = 0.02  # fraction of a fluid object a tank may swallow (lattice round-off)
 SOLID_LOSS_MAX = 0.5  # fraction a solid box/polygon may carve out of a fluid object
 TANK_MIN_CELLS = 5  # a tank's inner extent in dx: 2 x the support 2 hk = 2.4 dx, rounded up
 _TOL = 1e-6  # relative to dx, for extents and bounds
 
-OBJECT_LISTS = ("fluid", "wall", "porous")  # object lists whose extent must lie inside [domain]
+# object lists whose extent must lie inside [domain]
+OBJECT_LISTS = ("fluid", "wall", "porous", "thin_wall")
 
 
 def _bounds(spec) -> tuple[np.ndarray, np.ndarray, str]:
     """Lower and upper corner (D,) [m] of an object as written, and the key holding it."""
+    if isinstance(spec, ThinWallSpec):
+        lo, hi = spec.geometry().bounds()
+        return lo, hi, "end" if spec.start is not None else "origin"
     if spec.shape == "polygon":
         v = np.asarray(spec.vertices, float)
         return v.min(axis=0), v.max(axis=0), "vertices"
@@ -138,7 +142,38 @@ def tank_width(cfg: SceneConfig) -> list[str]:
     return []
 
 
-CONFIG_CHECKS = (inside_domain, box_thickness, tank_width)
+def thin_wall_length(cfg: SceneConfig) -> list[str]:
+    """Every thin wall at least one dx long along each edge (METHOD.md §8).
+
+    Shorter, it gets a single row of reversible particles whose spacing is not d; a
+    wall edge that is not a multiple of dx only warns (the particles along it are
+    spaced length / round(length / dx)).
+    """
+    d = cfg.scene.dx
+    warnings = []
+    for i, spec in enumerate(cfg.thin_wall):
+        lengths = spec.geometry().lengths
+        key = "end" if spec.start is not None else "edge1"
+        k = int(np.argmin(lengths))
+        if lengths[k] < d * (1.0 - _TOL):
+            key = key if k == 0 else "edge2"
+            raise ConfigError(
+                cfg.source,
+                f"thin_wall[{i}].{key}",
+                f"the thin wall is {lengths[k]:g} m long along edge {k}, which is not "
+                f"allowed: a thin wall must be at least one particle spacing dx = {d:g} m "
+                "long along every edge: make it longer or lower scene.dx",
+            )
+        off = np.abs(np.rint(lengths / d) * d - lengths)
+        if np.any(off > _TOL * d):
+            warnings.append(
+                f"thin_wall[{i}]: edge lengths {_vec(lengths)} m are not multiples of "
+                f"dx = {d!r}; its particles are spaced length / round(length / dx)"
+            )
+    return warnings
+
+
+CONFIG_CHECKS = (inside_domain, box_thickness, tank_width, thin_wall_length)
 
 
 # --------------------------------------------------------------------------- particle checks

@@ -21,6 +21,9 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   d50 > 0 [m], gs = 2.65 (grain specific gravity, for the piping check);
                   alpha / beta = a constant, or alpha_factor / beta_factor = a multiplier
                   on the Du Plessis closure (default: the closure, factor 1)
+    [[thin_wall]] zero-thickness wall (METHOD.md §8): 2D start, end [m] (a segment);
+                  3D origin [m] (a corner), edge1, edge2 [m] (two orthogonal edges of a
+                  rectangle); condition = "no-slip" | "slip"
     [validation]  free-form table, kept as a dict
 
 Consistency checked here: dt <= t_end and output_every >= dt. The geometry (fluid in
@@ -205,6 +208,31 @@ class PorousSpec:
 
 
 @dataclass(frozen=True)
+class ThinWallSpec:
+    """One ``[[thin_wall]]``: a 2D segment start → end, or a 3D rectangle origin +
+    s1 edge1 + s2 edge2 (s in [0, 1], edges orthogonal) [m]; condition "slip" or
+    "no-slip" (METHOD.md §8)."""
+
+    start: Vector | None = None
+    end: Vector | None = None
+    origin: Vector | None = None
+    edge1: Vector | None = None
+    edge2: Vector | None = None
+    condition: str = "no-slip"
+
+    @property
+    def slip(self) -> float:
+        """1.0 for a slip wall, 0.0 for no-slip (``Boundary.slip``)."""
+        return 1.0 if self.condition == "slip" else 0.0
+
+    def geometry(self) -> geometry.ThinWall:
+        """The wall as a :class:`porisph_jax.geometry.ThinWall`."""
+        if self.start is not None:
+            return geometry.ThinWall.segment(self.start, self.end)
+        return geometry.ThinWall(self.origin, (self.edge1, self.edge2))
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     """A validated scene description. ``source`` names where it came from (messages)."""
 
@@ -215,6 +243,7 @@ class SceneConfig:
     wall: tuple[WallSpec, ...] = ()
     porous: tuple[PorousSpec, ...] = ()
     domain: DomainSection | None = None
+    thin_wall: tuple[ThinWallSpec, ...] = ()
     validation: dict = field(default_factory=dict)
     source: str = field(default="<dict>", compare=False)
 
@@ -240,6 +269,8 @@ class SceneConfig:
             out["wall"] = [_spec_dict(w, _WALL_KEYS[w.shape]) for w in self.wall]
         if self.porous:
             out["porous"] = [_porous_dict(p) for p in self.porous]
+        if self.thin_wall:
+            out["thin_wall"] = [_spec_dict(t, _THIN_KEYS[self.scene.dim]) for t in self.thin_wall]
         if self.validation:
             out["validation"] = copy.deepcopy(self.validation)
         return out
@@ -269,6 +300,7 @@ class SceneConfig:
             "fluid",
             "wall",
             "porous",
+            "thin_wall",
             "validation",
         }
         direct = {k: v for k, v in kwargs.items() if k in sections}
@@ -612,7 +644,25 @@ _MATERIAL_KEYS: dict[str, _Key] = {
     "beta_factor": _Key("float", "the factor on Du Plessis' beta [-]", lo=0.0),
 }
 _SHAPE_POROUS = _Key("choice", "the porous shape", choices=("box", "polygon"))
-_TOP_LEVEL = ("scene", "physics", "numerics", "domain", "fluid", "wall", "porous", "validation")
+_TOP_LEVEL = (
+    "scene",
+    "physics",
+    "numerics",
+    "domain",
+    "fluid",
+    "wall",
+    "porous",
+    "thin_wall",
+    "validation",
+)
+_THIN_KEYS = {2: ("start", "end", "condition"), 3: ("origin", "edge1", "edge2", "condition")}
+_THIN_GEOMETRY: dict[str, _Key] = {
+    "start": _Key("vector", "the start point of the thin wall [m]"),
+    "end": _Key("vector", "the end point of the thin wall [m]"),
+    "origin": _Key("vector", "a corner of the thin rectangle [m]"),
+    "edge1": _Key("vector", "the first edge vector of the thin rectangle [m]"),
+    "edge2": _Key("vector", "the second edge vector of the thin rectangle [m]"),
+}
 
 _SHORT_KEYS: dict[str, str] = {
     **{k: "scene" for k in _SCENE_KEYS},
@@ -738,6 +788,46 @@ def _porous(chk: _Checker, table: Any, path: str, dim: int) -> PorousSpec:
     return PorousSpec(shape, vertices=verts, **values)
 
 
+def _thin_wall(chk: _Checker, table: Any, path: str, dim: int) -> ThinWallSpec:
+    """One ``[[thin_wall]]`` table: a segment (2D) or an orthogonal rectangle (3D)."""
+    table = chk.table(path, table)
+    keys = _THIN_KEYS[dim]
+    chk.unknown_keys(path, table, list(keys), f"for a thin wall in dim = {dim}")
+    what = (
+        "a 2D thin wall needs start and end"
+        if dim == 2
+        else ("a 3D thin wall needs origin, edge1 and edge2")
+    )
+    values = {k: _required(chk, table, path, k, _THIN_GEOMETRY[k], dim, what) for k in keys[:-1]}
+    values["condition"] = chk.value(
+        f"{path}.condition", table.get("condition", "no-slip"), _CONDITION_KEY
+    )
+    if dim == 2 and values["start"] == values["end"]:
+        raise chk.fail(
+            f"{path}.end",
+            f"{list(values['end'])} is not allowed: the end point [m] must differ from "
+            f"start = {list(values['start'])} (a thin wall needs a non-zero length)",
+        )
+    if dim == 3:
+        e1, e2 = values["edge1"], values["edge2"]
+        n1, n2 = math.hypot(*e1), math.hypot(*e2)
+        for key, n in (("edge1", n1), ("edge2", n2)):
+            if n == 0.0:
+                raise chk.fail(
+                    f"{path}.{key}",
+                    f"{list(values[key])} is not allowed: an edge vector [m] must have a "
+                    "non-zero length",
+                )
+        dot = sum(a * b for a, b in zip(e1, e2, strict=True))
+        if abs(dot) > 1e-9 * n1 * n2:
+            raise chk.fail(
+                f"{path}.edge2",
+                f"{list(e2)} is not allowed: edge1 and edge2 [m] must be orthogonal (a "
+                f"rectangle), but edge1 . edge2 = {dot:g} m^2; make them perpendicular",
+            )
+    return ThinWallSpec(**values)
+
+
 def _objects(chk: _Checker, raw: dict, name: str) -> list:
     items = raw.get(name, [])
     if isinstance(items, dict):  # [fluid] written instead of [[fluid]]: accept one table
@@ -810,7 +900,19 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         _porous(chk, t, f"porous[{i}]", dim) for i, t in enumerate(_objects(chk, raw, "porous"))
     )
 
+    thin_wall = tuple(
+        _thin_wall(chk, t, f"thin_wall[{i}]", dim)
+        for i, t in enumerate(_objects(chk, raw, "thin_wall"))
+    )
+
     if numerics.periodic:
+        if thin_wall:
+            raise chk.fail(
+                "thin_wall",
+                f"{len(thin_wall)} thin wall(s) are not allowed with numerics.periodic = "
+                "true (the visibility test works in free space): remove them or the "
+                "periodic box",
+            )
         if domain is None:
             raise chk.fail(
                 "domain",
@@ -836,6 +938,7 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         wall=wall,
         porous=porous,
         domain=domain,
+        thin_wall=thin_wall,
         validation=validation,
         source=source,
     )
@@ -864,6 +967,7 @@ __all__ = [
     "FluidSpec",
     "WallSpec",
     "PorousSpec",
+    "ThinWallSpec",
     "parse_config",
     "load_config",
 ]

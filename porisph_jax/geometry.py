@@ -446,3 +446,89 @@ class Polygon(_Shape):
 
 
 Shape = Box | Tank | Polygon
+
+
+@dataclass(frozen=True)
+class ThinWall:
+    """A zero-thickness wall (METHOD.md §8): ``origin + sum_k s_k edges[k]``, s_k in [0, 1].
+
+    2D: a segment (one edge, from ``start`` to ``end``); 3D: a rectangle (two orthogonal
+    edges from a corner). ``normal`` is the unit normal (2D: the edge turned clockwise,
+    (dz, -dx) / |e|; 3D: e1 x e2 / |e1 x e2|); ``side`` of a point is the sign of its
+    signed distance along it.
+    """
+
+    origin: Vector
+    edges: tuple[Vector, ...]
+
+    def __post_init__(self):
+        o = _vec(self.origin, "origin")
+        e = tuple(_vec(v, "edge") for v in self.edges)
+        if len(e) != len(o) - 1 or any(len(v) != len(o) for v in e):
+            raise ValueError(f"a thin wall in {len(o)}D needs {len(o) - 1} edge(s) of {len(o)}")
+        lengths = [float(np.linalg.norm(v)) for v in e]
+        if min(lengths) == 0.0:
+            raise ValueError("a thin wall's edges must have a non-zero length")
+        if len(e) == 2 and abs(float(np.dot(e[0], e[1]))) > 1e-9 * lengths[0] * lengths[1]:
+            raise ValueError("a thin rectangle's two edges must be orthogonal")
+        object.__setattr__(self, "origin", o)
+        object.__setattr__(self, "edges", e)
+
+    @classmethod
+    def segment(cls, start, end) -> ThinWall:
+        """The 2D thin wall from ``start`` to ``end`` [m]."""
+        a, b = np.asarray(start, float), np.asarray(end, float)
+        return cls(tuple(a), (tuple(b - a),))
+
+    @property
+    def dim(self) -> int:
+        return len(self.origin)
+
+    @property
+    def edge_array(self) -> np.ndarray:
+        """Edges (D-1, D) [m]."""
+        return np.array(self.edges)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Edge lengths (D-1,) [m]."""
+        return np.linalg.norm(self.edge_array, axis=1)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit normal (D,)."""
+        e = self.edge_array
+        n = np.array([e[0, 1], -e[0, 0]]) if self.dim == 2 else np.cross(e[0], e[1])
+        return n / np.linalg.norm(n)
+
+    def corners(self) -> np.ndarray:
+        """The 2 (2D) or 4 (3D) corners (m, D) [m]."""
+        o, e = np.array(self.origin), self.edge_array
+        if self.dim == 2:
+            return np.stack([o, o + e[0]])
+        return np.stack([o, o + e[0], o + e[0] + e[1], o + e[1]])
+
+    def bounds(self, thickness=None) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper corner (D,) of the box enclosing the wall [m]."""
+        c = self.corners()
+        return c.min(axis=0), c.max(axis=0)
+
+    def in_plane(self, points) -> np.ndarray:
+        """Coordinates s_k (n, D-1) of the points' projections, s in [0, 1] on the wall."""
+        p = as_points(points, self.dim) - np.array(self.origin)
+        e = self.edge_array
+        return p @ e.T / np.sum(e * e, axis=1)
+
+    def signed_distance(self, points) -> np.ndarray:
+        """(p - origin) . n, (n,) [m]."""
+        return (as_points(points, self.dim) - np.array(self.origin)) @ self.normal
+
+    def closest_surface_point(self, points) -> np.ndarray:
+        """Exact closest point of the wall (n, D) [m] (the clamp of s into [0, 1])."""
+        s = np.clip(self.in_plane(points), 0.0, 1.0)
+        return np.array(self.origin) + s @ self.edge_array
+
+    def distance(self, points) -> np.ndarray:
+        """Distance to the wall, (n,) [m]."""
+        p = as_points(points, self.dim)
+        return np.linalg.norm(self.closest_surface_point(p) - p, axis=1)

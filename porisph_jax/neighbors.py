@@ -9,6 +9,12 @@ boundary particles (the SPH sums of METHOD.md §3), a marker row (virtual or por
 fluid only (the Shepard interpolation of §6, the porosity sums of §2), a boundary row sees
 nothing. Boundary particles and markers never move, so the skin test (``dr_threshold``)
 only fires when fluid has moved.
+
+Thin walls (METHOD.md §8) act as a mask on the pairs, traced only when
+``facts.thin``: a pair (row, j) is kept only if the segment between the two crosses no
+thin wall, except that a thin-wall particle is seen only through its own wall (and the
+marker of thin-wall particle j measures fluid i only if x_j–x_i crosses j's wall).
+Porous-marker pairs ignore thin walls.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import numpy as np
 from jax_md import partition, space
 
 from porisph_jax import kernels
-from porisph_jax.state import Boundary, SceneFacts, _pytree
+from porisph_jax.state import Boundary, SceneFacts, ThinWalls, _pytree
 
 Array = jax.Array
 
@@ -120,15 +126,86 @@ class Pairs:
     f: Array
 
 
-def pair_geometry(x_rows, idx, x_all, facts: SceneFacts) -> Pairs:
-    """Pair geometry of rows at ``x_rows`` (R, D) with neighbours ``idx`` (R, K)."""
+def crossings(p, q, walls: ThinWalls, xp=jnp):
+    """(..., W) bool: the segment p–q crosses thin wall w (METHOD.md §8).
+
+    p, q: (..., D) [m]. The segment crosses w when p and q lie strictly on opposite
+    sides of w's plane and the crossing point c = p + t (q - p), t = dp / (dp - dq),
+    lies on the wall: its in-plane coordinates s_k = (c - o) . e_k / |e_k|^2 in [0, 1]
+    (a closed wall: a segment through the tip or edge is blocked). A point on the
+    plane is on neither side. ``xp``: jnp (traced) or numpy (set-up).
+    """
+    o, e, n = walls.origin, walls.edges, walls.normal
+    dp = xp.sum((p[..., None, :] - o) * n, axis=-1)
+    dq = xp.sum((q[..., None, :] - o) * n, axis=-1)
+    straddle = dp * dq < 0.0
+    t = dp / xp.where(straddle, dp - dq, 1.0)
+    c = p[..., None, :] + t[..., None] * (q - p)[..., None, :] - o  # (..., W, D)
+    s = xp.einsum("...wd,wkd->...wk", c, e) / xp.sum(e * e, axis=-1)
+    return straddle & xp.all((s >= 0.0) & (s <= 1.0), axis=-1)
+
+
+def thin_owner(j, walls: ThinWalls, facts: SceneFacts):
+    """(is_thin, owner): whether SPH index j is a thin-wall particle, and its wall."""
+    first = facts.n_fluid + facts.n_wall
+    is_thin = (j >= first) & (j < facts.n_particles)
+    k = jnp.clip(j - first, 0, facts.n_thin - 1)
+    return is_thin, walls.owner[k]
+
+
+def _through_own(cross, owner):
+    """(...,) cross[..., owner]: the crossing of each pair's own wall."""
+    return jnp.take_along_axis(cross, owner[..., None], axis=-1)[..., 0]
+
+
+def fluid_visibility(walls: ThinWalls, facts: SceneFacts):
+    """``visible(x_rows, x_nbrs, j) -> (R, K) bool`` for the fluid rows (§8): a thin-wall
+    neighbour only through its own wall, any other neighbour through no thin wall."""
+
+    def visible(x_rows, x_nbrs, j):
+        cross = crossings(x_rows[:, None, :], x_nbrs, walls)
+        is_thin, owner = thin_owner(j, walls, facts)
+        return jnp.where(is_thin, _through_own(cross, owner), ~jnp.any(cross, axis=-1))
+
+    return visible
+
+
+def marker_visibility(x_solid, walls: ThinWalls, facts: SceneFacts):
+    """``visible(x_markers, x_nbrs, j) -> (Nb, K) bool`` for the virtual-marker rows (§8):
+    a wall marker measures fluid through no thin wall; the marker of thin-wall particle
+    j measures fluid i only if the segment x_j–x_i crosses j's own wall."""
+    rows = jnp.arange(facts.n_solid)
+    is_thin, owner = thin_owner(rows + facts.n_fluid, walls, facts)
+
+    def visible(x_markers, x_nbrs, j):
+        start = jnp.where(is_thin[:, None], x_solid, x_markers)
+        cross = crossings(start[:, None, :], x_nbrs, walls)
+        own = _through_own(cross, jnp.broadcast_to(owner[:, None], j.shape))
+        return jnp.where(is_thin[:, None], own, ~jnp.any(cross, axis=-1))
+
+    return visible
+
+
+def crossed(x_old, x_new, walls: ThinWalls):
+    """(n,) bool: the move x_old -> x_new crossed a thin wall (the §8 check)."""
+    return jnp.any(crossings(x_old, x_new, walls), axis=-1)
+
+
+def pair_geometry(x_rows, idx, x_all, facts: SceneFacts, visible=None) -> Pairs:
+    """Pair geometry of rows at ``x_rows`` (R, D) with neighbours ``idx`` (R, K).
+
+    ``visible(x_rows, x_nbrs, j) -> (R, K) bool``: an extra mask (the thin walls, §8).
+    """
     h, dim = facts.h, facts.dim
     n = x_all.shape[0]
     j = jnp.minimum(idx, n - 1)
     disp = jax.vmap(jax.vmap(displacement(facts), (None, 0)), (0, 0))
-    rij = disp(x_rows, x_all[j])
+    x_nbrs = x_all[j]
+    rij = disp(x_rows, x_nbrs)
     r2 = jnp.sum(rij**2, axis=-1)
     valid = (idx < n) & (r2 < (kernels.SUPPORT * h) ** 2) & (r2 > 0.0)
+    if visible is not None:
+        valid = valid & visible(x_rows, x_nbrs, j)
     r = jnp.sqrt(jnp.where(valid, r2, 1.0))
     rij = jnp.where(valid[..., None], rij, 0.0)
     wij = jnp.where(valid, kernels.w(r, h, dim), 0.0)
@@ -137,11 +214,23 @@ def pair_geometry(x_rows, idx, x_all, facts: SceneFacts) -> Pairs:
     return Pairs(j=j, valid=valid, rij=rij, r=r, w=wij, gw=gw, f=f)
 
 
-def fluid_pairs(x, nbrs, facts: SceneFacts) -> Pairs:
-    """Pairs of the fluid rows (neighbours: fluid and boundary particles)."""
+def _needs_walls(boundary, facts: SceneFacts):
+    if facts.thin and (boundary is None or boundary.thin is None):
+        raise ValueError("a scene with thin walls needs its Boundary (with .thin) here")
+    return facts.thin
+
+
+def fluid_pairs(x, nbrs, facts: SceneFacts, boundary: Boundary | None = None) -> Pairs:
+    """Pairs of the fluid rows (neighbours: fluid and boundary particles), the thin
+    walls' visibility applied (``boundary`` is needed then)."""
     idx = nbrs.idx[: facts.n_fluid]
+    visible = fluid_visibility(boundary.thin, facts) if _needs_walls(boundary, facts) else None
     return pair_geometry(
-        x[: facts.n_fluid], jnp.where(idx < facts.n_particles, idx, x.shape[0]), x, facts
+        x[: facts.n_fluid],
+        jnp.where(idx < facts.n_particles, idx, x.shape[0]),
+        x,
+        facts,
+        visible,
     )
 
 
@@ -153,7 +242,10 @@ def marker_pairs(x, boundary: Boundary, nbrs, facts: SceneFacts) -> Pairs:
     """Pairs of the virtual-marker rows (neighbours: fluid only)."""
     start = facts.n_particles
     idx = _fluid_only(nbrs.idx[start : start + facts.n_solid], facts, x.shape[0])
-    return pair_geometry(markers(x, boundary, facts), idx, x, facts)
+    visible = None
+    if _needs_walls(boundary, facts):
+        visible = marker_visibility(x[facts.n_fluid :], boundary.thin, facts)
+    return pair_geometry(markers(x, boundary, facts), idx, x, facts, visible)
 
 
 def porous_pairs(x, boundary: Boundary, nbrs, facts: SceneFacts) -> Pairs:

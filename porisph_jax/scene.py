@@ -34,9 +34,24 @@ end. The rules (see also METHOD.md Notation and §6):
   a porous box, the intersection box is filled with round(extent / spacing) cells per
   axis (the spacing adjusted to fill it exactly, as a periodic box needs); otherwise the
   lattice of that spacing anchored at the material's lower bounds is clipped to both.
-* Order: all fluid, then all walls. ``mass = rho eps_cell V_cell`` (``rho d^D`` in open
+* Thin walls (METHOD.md §8): per [[thin_wall]], points along the wall at the centres
+  ``(i + 0.5) / m`` of ``m = round(length / d)`` cells per edge, continued for three
+  cells past each end (``-3 <= i < m + 3``), each repeated in three layers at d/2,
+  3d/2, 5d/2 on each side. [beyond the thesis] The continuation past a free end (the
+  thesis' partitions have none): a ray from side A that crosses the wall near its end
+  reaches points of side B beyond the end, which the visibility rule hides as fluid
+  and must show as solid; without them the support of a fluid particle next to a
+  submerged tip lacks up to 4 % of its kernel sum, a sink that draws the water
+  through the tip (0.5 m/s within 0.1 s at d = 20 mm). A particle on side +n gets
+  ``normal = -n`` (towards the side it serves, across the wall) and ``dist`` its layer
+  offset, so its marker ``x + dist * normal`` lies on the wall (or its continuation).
+  They are laid inside wall solids too (a wall that pierces a tank floor fills the far
+  side of the floor's supports). Fluid points closer than d/2 to a thin wall are
+  dropped.
+* Order: all fluid, then all walls, then all thin-wall particles (kind 2).
+  ``mass = rho eps_cell V_cell`` (``rho d^D`` in open
   water and for walls); fluid ``u`` = the object's initial velocity, walls 0; ``p = 0``,
-  ``t = 0``, ``step = 0``; ``kind`` 0 fluid, 1 wall.
+  ``t = 0``, ``step = 0``; ``kind`` 0 fluid, 1 wall, 2 thin wall.
 * Neighbour box (:class:`SceneFacts`): ``origin = min(x) - 4 d``,
   ``box = max(x) - min(x) + 8 d``; periodic: ``origin = domain.min``,
   ``box = domain.max - domain.min`` (fluid wrapped into it).
@@ -54,7 +69,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from porisph_jax import boundary as bc
-from porisph_jax import checks, geometry, kernels, timestep
+from porisph_jax import checks, geometry, kernels, neighbors, timestep
 from porisph_jax.config import ConfigError, FluidSpec, SceneConfig
 from porisph_jax.state import (
     Boundary,
@@ -63,6 +78,7 @@ from porisph_jax.state import (
     PorousMarkers,
     Scene,
     SceneFacts,
+    ThinWalls,
     make_params,
 )
 
@@ -100,6 +116,8 @@ class SceneNotes:
     fluid_laid_per_object: tuple[int, ...] = ()
     fluid_lost_to_wall: tuple[tuple[int, ...], ...] = ()
     wall_laid_per_object: tuple[int, ...] = ()
+    n_fluid_at_thin_walls: int = 0
+    thin_per_object: tuple[int, ...] = ()
 
     def summary(self) -> str:
         """One paragraph for the log."""
@@ -109,6 +127,11 @@ class SceneNotes:
             f"merged, {self.n_fluid_wrapped} wrapped); walls: {sum(self.wall_per_object)} "
             f"({self.n_wall_duplicates} duplicates removed)"
         )
+        if self.thin_per_object:
+            s += (
+                f"; thin walls: {sum(self.thin_per_object)} particles "
+                f"({self.n_fluid_at_thin_walls} fluid points within d/2 of them dropped)"
+            )
         return "; ".join([s, *self.messages])
 
 
@@ -120,7 +143,9 @@ class ParticleSet:
     unit solid → fluid; dist: (Nw,) [m]; slip: (Nw,) 1.0 slip, 0.0 no-slip;
     water: (N,) water volume m / rho_w of each particle [m^D]; porous_x: (Np, D) porous
     and wall markers [m]; porous_material: (Np,) int index of their [[porous]] object;
-    porous_wall: (Np,) 1.0 for a wall marker.
+    porous_wall: (Np,) 1.0 for a wall marker; thin_owner: (Nt,) int the [[thin_wall]]
+    of each thin-wall particle (kind 2, the last Nt particles; normal, dist and slip
+    cover walls then thin walls).
     """
 
     x: np.ndarray
@@ -133,6 +158,7 @@ class ParticleSet:
     porous_x: np.ndarray = None
     porous_material: np.ndarray = None
     porous_wall: np.ndarray = None
+    thin_owner: np.ndarray = None
 
     @property
     def n_fluid(self) -> int:
@@ -141,6 +167,10 @@ class ParticleSet:
     @property
     def n_wall(self) -> int:
         return int(np.sum(self.kind == 1))
+
+    @property
+    def n_thin(self) -> int:
+        return int(np.sum(self.kind == 2))
 
 
 # --------------------------------------------------------------------------- lattices
@@ -372,6 +402,90 @@ def wall_points(
     return idx, x, normal, dist
 
 
+def thin_wall_points(
+    wall: geometry.ThinWall, d: float, layers: int = WALL_LAYERS
+) -> tuple[np.ndarray, ...]:
+    """Reversible particles of one thin wall (module docstring, METHOD.md §8): x (n, D)
+    [m], normal (n, D) (unit, towards the side each serves), dist (n,) [m]."""
+    counts = np.maximum(np.rint(wall.lengths / d), 1).astype(int)
+    axes = [(np.arange(-layers, c + layers) + 0.5) / c for c in counts]
+    grid = np.meshgrid(*axes, indexing="ij")
+    s = np.stack([g.ravel() for g in grid], axis=1)
+    base = np.array(wall.origin) + s @ wall.edge_array  # (m, D) on the wall
+    n = wall.normal
+    xs, normals, dists = [], [], []
+    for side in (1.0, -1.0):
+        for layer in range(layers):
+            off = (layer + 0.5) * d
+            xs.append(base + side * off * n)
+            normals.append(np.broadcast_to(-side * n, base.shape))
+            dists.append(np.full(len(base), off))
+    return np.concatenate(xs), np.concatenate(normals), np.concatenate(dists)
+
+
+def thin_walls_numpy(cfg: SceneConfig, owner: np.ndarray) -> ThinWalls:
+    """The thin walls of ``cfg`` as a numpy :class:`ThinWalls` (set-up, float64)."""
+    walls = [t.geometry() for t in cfg.thin_wall]
+    dim = cfg.scene.dim
+    if not walls:
+        z = np.zeros((0, dim))
+        return ThinWalls(z, np.zeros((0, dim - 1, dim)), z, owner)
+    return ThinWalls(
+        origin=np.array([w.origin for w in walls]),
+        edges=np.array([w.edge_array for w in walls]),
+        normal=np.array([w.normal for w in walls]),
+        owner=owner,
+    )
+
+
+def _quadrature(dim: int, h: float, per_d: int, d: float):
+    """Offsets (q, D) [m] and weights (q,) of a cell-centred grid of spacing d / per_d
+    over the kernel support: sum_q w_q f(X + offset_q) ~ integral of W(r) f (W's integral
+    is 1)."""
+    step = d / per_d
+    n = int(np.ceil(kernels.SUPPORT * h / step))
+    axis = (np.arange(-n, n) + 0.5) * step
+    grid = np.stack([g.ravel() for g in np.meshgrid(*([axis] * dim), indexing="ij")], axis=1)
+    r = np.linalg.norm(grid, axis=1)
+    keep = r < kernels.SUPPORT * h
+    return grid[keep], kernels.w(r[keep], h, dim) * step**dim
+
+
+def thin_wet_sums(cfg: SceneConfig, ps: ParticleSet, x_surface, wet, h: float, per_d: int = 4):
+    """The wet kernel sums of markers that thin walls affect (METHOD.md §6, §8), (Nb,).
+
+    The sum sum_i V_i W(X_J - x_i) a marker would see with fluid everywhere outside the
+    wall solids, under the visibility rule of §8: the marker of thin-wall particle j
+    sees the points q with x_j–q crossing j's wall, a wall marker those with X_J–q
+    crossing no thin wall. ``boundary.wet_kernel_sum`` (s0 minus the solid particles'
+    share) assumes a marker sees everything that is not solid, which next to a thin wall
+    counts the fluid hidden behind it: a tip's markers then took the hidden part for
+    air (P = 0) and drew the water into the tip. Computed here by quadrature (spacing
+    d / per_d) for the thin-wall markers and for the wall markers within a support of
+    a thin wall; the others keep ``wet``.
+    """
+    d, dim = cfg.scene.dx, cfg.scene.dim
+    offsets, weights = _quadrature(dim, h, per_d, d)
+    weights = weights * kernels.lattice_sum(dim)
+    thins = [t.geometry() for t in cfg.thin_wall]
+    walls_np = thin_walls_numpy(cfg, ps.thin_owner)
+    solids = [w.geometry() for w in cfg.wall]
+    nw = ps.n_wall
+    x_solid = ps.x[ps.n_fluid :]
+    near = np.min([t.distance(x_surface) for t in thins], axis=0) < kernels.SUPPORT * h
+    out = np.array(wet, float)
+    for k in np.nonzero(near | (np.arange(len(out)) >= nw))[0]:
+        q = x_surface[k] + offsets
+        fluid = ~_in_any(solids, q) if solids else np.ones(len(q), bool)
+        if k >= nw:
+            cross = neighbors.crossings(x_solid[k][None], q, walls_np, xp=np)
+            seen = cross[:, ps.thin_owner[k - nw]]
+        else:
+            seen = ~np.any(neighbors.crossings(x_surface[k][None], q, walls_np, xp=np), axis=1)
+        out[k] = float(np.sum(weights[fluid & seen]))
+    return out
+
+
 def _dedupe_walls(idx: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Positions (into the concatenated wall arrays) to keep: one per lattice index, the
     one with the smallest dist, in the original order."""
@@ -407,6 +521,8 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
     messages.extend(checks.check_config(cfg))
     walls = [w.geometry() for w in cfg.wall]
     wall_data = [wall_points(shape, d, origin) for shape in walls]
+    thins = [t.geometry() for t in cfg.thin_wall]
+    n_at_thin = 0
 
     # fluid: lay, drop near walls, wrap (periodic), merge coincident objects
     kept: list[np.ndarray] = []
@@ -423,6 +539,10 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
             bad = near_or_in_solid(shape, pts, d)
             n_in_walls += int(bad.sum())
             lost[-1].append(int(bad.sum()))
+            pts, vols = pts[~bad], vols[~bad]
+        for thin in thins:
+            bad = _chunked(thin.distance, pts) < 0.5 * d * (1.0 - _LATTICE_TOL)
+            n_at_thin += int(bad.sum())
             pts, vols = pts[~bad], vols[~bad]
         boxsize = None
         if periodic:  # work relative to domain.min, wrapped into [0, length)
@@ -461,20 +581,33 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
         xw, nw = np.zeros((0, dim)), np.zeros((0, dim))
         dw, sw, n_dup, per_wall = np.zeros(0), np.zeros(0), 0, ()
 
+    # thin walls (METHOD.md §8): after the walls, never deduplicated
+    thin_data = [thin_wall_points(t, d) for t in thins]
+    xt = np.concatenate([t[0] for t in thin_data]) if thins else np.zeros((0, dim))
+    nt = np.concatenate([t[1] for t in thin_data]) if thins else np.zeros((0, dim))
+    dt_ = np.concatenate([t[2] for t in thin_data]) if thins else np.zeros(0)
+    t_owner = np.concatenate(
+        [np.full(len(t[0]), k, np.int32) for k, t in enumerate(thin_data)]
+        or [np.zeros(0, np.int32)]
+    )
+    st = np.array([cfg.thin_wall[k].slip for k in t_owner], float)
+
     px, pmat, pwall = porous_markers(cfg, origin, walls)
     if periodic and len(px):
         px = _wrap(px, dom_lo, length) + dom_lo
+    kinds = [np.zeros(len(x_fluid), np.int32), np.ones(len(xw), np.int32)]
     particles = ParticleSet(
-        x=np.concatenate([x_fluid, xw]),
-        u=np.concatenate([u_fluid, np.zeros_like(xw)]),
-        kind=np.concatenate([np.zeros(len(x_fluid), np.int32), np.ones(len(xw), np.int32)]),
-        normal=nw,
-        dist=dw,
-        slip=sw,
-        water=np.concatenate([np.concatenate(water), np.full(len(xw), d**dim)]),
+        x=np.concatenate([x_fluid, xw, xt]),
+        u=np.concatenate([u_fluid, np.zeros_like(xw), np.zeros_like(xt)]),
+        kind=np.concatenate(kinds + [np.full(len(xt), 2, np.int32)]),
+        normal=np.concatenate([nw, nt]),
+        dist=np.concatenate([dw, dt_]),
+        slip=np.concatenate([sw, st]),
+        water=np.concatenate([np.concatenate(water), np.full(len(xw) + len(xt), d**dim)]),
         porous_x=px,
         porous_material=pmat,
         porous_wall=pwall,
+        thin_owner=t_owner,
     )
     notes = SceneNotes(
         n_fluid_candidates=n_cand,
@@ -488,6 +621,8 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
         fluid_laid_per_object=tuple(laid),
         fluid_lost_to_wall=tuple(tuple(v) for v in lost),
         wall_laid_per_object=tuple(len(w[0]) for w in wall_data),
+        n_fluid_at_thin_walls=n_at_thin,
+        thin_per_object=tuple(len(t[0]) for t in thin_data),
     )
     more = checks.check_particles(cfg, x_fluid, notes)
     if more:
@@ -522,6 +657,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         dim=cfg.scene.dim,
         n_fluid=ps.n_fluid,
         n_wall=ps.n_wall,
+        n_thin=ps.n_thin,
         dx=float(d),
         box=tuple(float(v) for v in box),
         origin=tuple(float(v) for v in origin),
@@ -569,8 +705,8 @@ def build_scene_with_notes(cfg: SceneConfig, check_dt: bool = True) -> tuple[Sce
     nf = ps.n_fluid
     x_surface = ps.x[nf:] + ps.dist[:, None] * ps.normal  # the virtual markers (§6)
     dt = cfg.scene.dt
-    if check_dt:
-        dt = timestep.initial_dt(cfg, ps.x[:nf], ps.u[:nf], x_surface)
+    if check_dt:  # the ordinary walls' surface (a thin wall may pierce the floor)
+        dt = timestep.initial_dt(cfg, ps.x[:nf], ps.u[:nf], x_surface[: ps.n_wall])
     facts = scene_facts(cfg, ps)
     d, dim, rho = cfg.scene.dx, cfg.scene.dim, cfg.physics.rho
     n = len(ps.x)
@@ -591,6 +727,8 @@ def build_scene_with_notes(cfg: SceneConfig, check_dt: bool = True) -> tuple[Sce
         facts.h,
         kernels.lattice_sum(dim),
     )
+    if facts.thin:
+        wet = thin_wet_sums(cfg, ps, x_surface, wet, facts.h)
     boundary = Boundary(
         normal=jnp.asarray(ps.normal, dtype),
         dist=jnp.asarray(ps.dist, dtype),
@@ -598,6 +736,12 @@ def build_scene_with_notes(cfg: SceneConfig, check_dt: bool = True) -> tuple[Sce
         wet_sum=jnp.asarray(wet, dtype),
         porous=porous_marker_state(ps, d / cfg.numerics.marker_refine, dim, dtype)
         if facts.porous
+        else None,
+        thin=jax.tree_util.tree_map(
+            lambda a: jnp.asarray(a, jnp.int32 if a.dtype.kind == "i" else dtype),
+            thin_walls_numpy(cfg, ps.thin_owner),
+        )
+        if facts.thin
         else None,
     )
     ph, nm = cfg.physics, cfg.numerics

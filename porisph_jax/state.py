@@ -55,6 +55,8 @@ class SceneFacts:
       free_surface: run free-surface detection (METHOD.md §7) and the Dirichlet P = 0.
       turbulence: Smagorinsky eddy viscosity (METHOD.md §1).
       porous: porous terms (METHOD.md §1-4); False compiles none of them.
+      n_thin: thin-wall particles (METHOD.md §8); ``thin`` (n_thin > 0) traces the
+        visibility rule, a scene without thin walls compiles none of it.
       n_porous: number of porous markers (``PorousMarkers``); > 0 exactly when porous.
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
@@ -93,6 +95,11 @@ class SceneFacts:
     @property
     def has_walls(self) -> bool:
         return self.n_solid > 0
+
+    @property
+    def thin(self) -> bool:
+        """The scene has thin walls: the visibility rule of METHOD.md §8 is traced."""
+        return self.n_thin > 0
 
 
 @_pytree
@@ -151,6 +158,23 @@ class Materials(_Replace):
 
 @_pytree
 @dataclass(frozen=True)
+class ThinWalls(_Replace):
+    """The W thin walls of a scene (METHOD.md §8): zero-thickness segments (2D) or
+    rectangles (3D), ``origin + s_k edges[k]`` for s_k in [0, 1].
+
+    origin: (W, D) a corner [m]; edges: (W, D-1, D) the edge vectors [m] (orthogonal in
+    3D); normal: (W, D) unit normal; owner: (Nt,) int, the wall of each thin-wall
+    particle (index into the W walls).
+    """
+
+    origin: Array
+    edges: Array
+    normal: Array
+    owner: Array
+
+
+@_pytree
+@dataclass(frozen=True)
 class Boundary(_Replace):
     """Fixed data of the n_solid boundary particles (METHOD.md §6).
 
@@ -161,6 +185,8 @@ class Boundary(_Replace):
     (``boundary.wet_kernel_sum``): 0.5 s0 on a flat wall, 0.25 s0 in a square corner.
     The virtual marker sits at ``x + dist * normal`` on the surface.
     porous: the porous markers (None in a scene without porous materials).
+    thin: the thin walls (None in a scene without them); the last n_thin of the Nb
+    boundary particles are theirs.
     """
 
     normal: Array
@@ -168,6 +194,7 @@ class Boundary(_Replace):
     slip: Array
     wet_sum: Array
     porous: PorousMarkers | None = None
+    thin: ThinWalls | None = None
 
 
 @_pytree
@@ -241,7 +268,10 @@ class StepStats(_Replace):
     of the particle distribution); max_speed: max |UD| / eps [m/s];
     cfl: max_speed * dt / hk; n_surface: free-surface particles; rebuilt: 1 if the
     neighbour list was rebuilt this step; overflow: neighbour buffer overflowed;
-    nonfinite: number of fluid particles with a non-finite x, u or p.
+    nonfinite: number of fluid particles with a non-finite x, u or p;
+    thin_crossings: fluid particles whose move x^n -> x^{n+1} crossed a thin wall this
+    step (0 without thin walls, METHOD.md §8); thin_held: fluid particles whose move
+    would have crossed one and was held on its side (``boundary.hold_at_thin_walls``).
     """
 
     cg_iters: Array
@@ -255,6 +285,8 @@ class StepStats(_Replace):
     rebuilt: Array
     overflow: Array
     nonfinite: Array
+    thin_crossings: Array
+    thin_held: Array
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,8 @@
 ``make_step(facts)`` returns ``step(particles, nbrs, boundary, params) ->
 (particles, nbrs, StepStats)``. Which terms are traced is decided by the static
 ``SceneFacts``: no free-surface code without a free surface, no turbulence code without
-turbulence, no wall code without walls, no porous code without porous media.
+turbulence, no wall code without walls, no porous code without porous media, no
+thin-wall visibility (METHOD.md §8) without thin walls.
 """
 
 from __future__ import annotations
@@ -83,7 +84,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         nbrs_new = nbrs.update(neighbors.union_positions(particles.x, boundary, facts))
         rebuilt = jnp.any(nbrs_new.reference_position != nbrs.reference_position)
         x = particles.x
-        pairs = neighbors.fluid_pairs(x, nbrs_new, facts)
+        pairs = neighbors.fluid_pairs(x, nbrs_new, facts, boundary)
         x_f, u_f, p_f = x[:nf], particles.u[:nf], particles.p[:nf]
         if medium_fn is None:
             medium = scene_medium(x, nbrs_new, boundary, params, facts)
@@ -188,6 +189,8 @@ def make_step(facts: SceneFacts, medium_fn=None):
             )
         u_new = u_star - scale * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
+        if facts.thin:  # no fluid particle crosses a thin wall (§8)
+            x_new, u_new, held = bc.hold_at_thin_walls(x_f, x_new, u_new, boundary.thin)
 
         u_new_all = with_walls(u_new)
         div_new = operators.divergence(u_new, u_new_all, vol_all, pairs)
@@ -212,6 +215,10 @@ def make_step(facts: SceneFacts, medium_fn=None):
             rebuilt=rebuilt,
             overflow=neighbors.overflowed(nbrs_new),
             nonfinite=jnp.sum(~finite),
+            thin_crossings=jnp.sum(neighbors.crossed(x_f, x_new, boundary.thin))
+            if facts.thin
+            else jnp.zeros((), jnp.int32),
+            thin_held=jnp.sum(held) if facts.thin else jnp.zeros((), jnp.int32),
         )
         new = particles.set(
             x=jnp.concatenate([x_new, x[nf:]]),
