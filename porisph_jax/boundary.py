@@ -111,6 +111,11 @@ def hold_at_thin_walls(x_old, x_new, u_new, walls):
     applied in order (a static loop over the W walls); ``held`` marks the particles
     that were held this step.
     """
+    with jax.named_scope(neighbors.THIN_SCOPE):
+        return _hold(x_old, x_new, u_new, walls)
+
+
+def _hold(x_old, x_new, u_new, walls):
     held = jnp.zeros(x_new.shape[:1], bool)
     for w in range(walls.origin.shape[0]):
         one = jax.tree_util.tree_map(lambda a, w=w: a[w : w + 1], walls)

@@ -126,6 +126,9 @@ class Pairs:
     f: Array
 
 
+THIN_SCOPE = "thin_walls"  # name scope of the traced thin-wall code (tests/test_step.py)
+
+
 def crossings(p, q, walls: ThinWalls, xp=jnp):
     """(..., W) bool: the segment p–q crosses thin wall w (METHOD.md §8).
 
@@ -188,7 +191,8 @@ def marker_visibility(x_solid, walls: ThinWalls, facts: SceneFacts):
 
 def crossed(x_old, x_new, walls: ThinWalls):
     """(n,) bool: the move x_old -> x_new crossed a thin wall (the §8 check)."""
-    return jnp.any(crossings(x_old, x_new, walls), axis=-1)
+    with jax.named_scope(THIN_SCOPE):
+        return jnp.any(crossings(x_old, x_new, walls), axis=-1)
 
 
 def pair_geometry(x_rows, idx, x_all, facts: SceneFacts, visible=None) -> Pairs:
@@ -205,7 +209,8 @@ def pair_geometry(x_rows, idx, x_all, facts: SceneFacts, visible=None) -> Pairs:
     r2 = jnp.sum(rij**2, axis=-1)
     valid = (idx < n) & (r2 < (kernels.SUPPORT * h) ** 2) & (r2 > 0.0)
     if visible is not None:
-        valid = valid & visible(x_rows, x_nbrs, j)
+        with jax.named_scope(THIN_SCOPE):
+            valid = valid & visible(x_rows, x_nbrs, j)
     r = jnp.sqrt(jnp.where(valid, r2, 1.0))
     rij = jnp.where(valid[..., None], rij, 0.0)
     wij = jnp.where(valid, kernels.w(r, h, dim), 0.0)

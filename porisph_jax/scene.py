@@ -451,7 +451,7 @@ def _quadrature(dim: int, h: float, per_d: int, d: float):
     return grid[keep], kernels.w(r[keep], h, dim) * step**dim
 
 
-def thin_wet_sums(cfg: SceneConfig, ps: ParticleSet, x_surface, wet, h: float, per_d: int = 4):
+def thin_wet_sums(cfg: SceneConfig, ps: ParticleSet, x_surface, wet, h: float):
     """The wet kernel sums of markers that thin walls affect (METHOD.md §6, §8), (Nb,).
 
     The sum sum_i V_i W(X_J - x_i) a marker would see with fluid everywhere outside the
@@ -460,12 +460,12 @@ def thin_wet_sums(cfg: SceneConfig, ps: ParticleSet, x_surface, wet, h: float, p
     crossing no thin wall. ``boundary.wet_kernel_sum`` (s0 minus the solid particles'
     share) assumes a marker sees everything that is not solid, which next to a thin wall
     counts the fluid hidden behind it: a tip's markers then took the hidden part for
-    air (P = 0) and drew the water into the tip. Computed here by quadrature (spacing
-    d / per_d) for the thin-wall markers and for the wall markers within a support of
-    a thin wall; the others keep ``wet``.
+    air (P = 0) and drew the water into the tip. Computed here by quadrature for the
+    thin-wall markers and for the wall markers within a support of
+    a thin wall (points d/4 apart in 2D, d/3 in 3D); the others keep ``wet``.
     """
     d, dim = cfg.scene.dx, cfg.scene.dim
-    offsets, weights = _quadrature(dim, h, per_d, d)
+    offsets, weights = _quadrature(dim, h, 4 if dim == 2 else 3, d)
     weights = weights * kernels.lattice_sum(dim)
     thins = [t.geometry() for t in cfg.thin_wall]
     walls_np = thin_walls_numpy(cfg, ps.thin_owner)
@@ -474,15 +474,20 @@ def thin_wet_sums(cfg: SceneConfig, ps: ParticleSet, x_surface, wet, h: float, p
     x_solid = ps.x[ps.n_fluid :]
     near = np.min([t.distance(x_surface) for t in thins], axis=0) < kernels.SUPPORT * h
     out = np.array(wet, float)
-    for k in np.nonzero(near | (np.arange(len(out)) >= nw))[0]:
-        q = x_surface[k] + offsets
-        fluid = ~_in_any(solids, q) if solids else np.ones(len(q), bool)
-        if k >= nw:
-            cross = neighbors.crossings(x_solid[k][None], q, walls_np, xp=np)
-            seen = cross[:, ps.thin_owner[k - nw]]
-        else:
-            seen = ~np.any(neighbors.crossings(x_surface[k][None], q, walls_np, xp=np), axis=1)
-        out[k] = float(np.sum(weights[fluid & seen]))
+    todo = np.nonzero(near | (np.arange(len(out)) >= nw))[0]
+    owner = np.concatenate([np.zeros(nw, np.int32), ps.thin_owner])
+    batch = max(1, (1 << 18) // len(offsets))
+    for start in range(0, len(todo), batch):
+        k = todo[start : start + batch]
+        q = x_surface[k][:, None, :] + offsets[None]  # (b, Q, D)
+        flat = q.reshape(-1, dim)
+        fluid = ~_in_any(solids, flat) if solids else np.ones(len(flat), bool)
+        thin = k >= nw
+        origin = np.where(thin[:, None], x_solid[k], x_surface[k])[:, None, :]
+        cross = neighbors.crossings(origin, q, walls_np, xp=np)  # (b, Q, W)
+        own = np.take_along_axis(cross, owner[k][:, None, None], axis=-1)[..., 0]
+        seen = np.where(thin[:, None], own, ~np.any(cross, axis=-1))
+        out[k] = np.sum(weights[None] * (fluid.reshape(seen.shape) & seen), axis=1)
     return out
 
 

@@ -182,9 +182,79 @@ PARSE_ERRORS = [
         "domain",
         ["periodic = true needs a [domain]", "[m]"],
     ),
+    (
+        "thin-wall-unknown-key",
+        _with(("thin_wall", [{"begin": [0.2, 0.0], "end": [0.2, 0.3]}])),
+        "thin_wall[0].begin",
+        ["unknown key 'begin'", "for a thin wall in dim = 2", "allowed keys: start, end"],
+    ),
+    (
+        "thin-wall-missing-end",
+        _with(("thin_wall", [{"start": [0.2, 0.0]}])),
+        "thin_wall[0].end",
+        ["missing key 'end'", "needs start and end", "a list of 2 numbers"],
+    ),
+    (
+        "thin-wall-zero-length",
+        _with(("thin_wall", [{"start": [0.2, 0.1], "end": [0.2, 0.1]}])),
+        "thin_wall[0].end",
+        ["[0.2, 0.1] is not allowed", "must differ from start", "non-zero length"],
+    ),
+    (
+        "thin-wall-condition",
+        _with(("thin_wall", [{"start": [0.2, 0.0], "end": [0.2, 0.3], "condition": "slippy"}])),
+        "thin_wall[0].condition",
+        ["'slippy'", "one of 'slip', 'no-slip'"],
+    ),
+    (
+        "thin-wall-3d-not-rectangle",
+        {
+            "scene": {"dim": 3, "dx": 0.02},
+            "fluid": [_box((0, 0, 0), (0.2, 0.2, 0.2))],
+            "thin_wall": [{"origin": [0.1, 0, 0], "edge1": [0, 0.2, 0], "edge2": [0, 0.1, 0.2]}],
+        },
+        "thin_wall[0].edge2",
+        ["must be orthogonal", "edge1 . edge2 = 0.02 m^2", "perpendicular"],
+    ),
+    (
+        "thin-wall-3d-2d-keys",
+        {
+            "scene": {"dim": 3, "dx": 0.02},
+            "fluid": [_box((0, 0, 0), (0.2, 0.2, 0.2))],
+            "thin_wall": [{"start": [0.1, 0, 0], "end": [0.1, 0.2, 0]}],
+        },
+        "thin_wall[0].start",
+        ["unknown key 'start'", "dim = 3", "origin, edge1, edge2"],
+    ),
+    (
+        "thin-wall-periodic",
+        _with(
+            ("numerics.periodic", True),
+            ("wall", []),
+            ("domain", {"min": [0.0, 0.0], "max": [0.6, 0.4]}),
+            ("thin_wall", [{"start": [0.2, 0.0], "end": [0.2, 0.3]}]),
+        ),
+        "thin_wall",
+        ["not allowed with numerics.periodic = true", "remove them"],
+    ),
 ]
 
 SCENE_ERRORS = [
+    (
+        "thin-wall-shorter-than-dx",
+        _with(("thin_wall", [{"start": [0.5, 0.0], "end": [0.5, 0.01]}])),
+        "thin_wall[0].end",
+        ["0.01 m long", "at least one particle spacing dx = 0.02 m", "make it longer"],
+    ),
+    (
+        "thin-wall-outside-domain",
+        _with(
+            ("domain", {"min": [-0.1, -0.1], "max": [0.7, 0.5]}),
+            ("thin_wall", [{"start": [0.5, 0.0], "end": [0.5, 0.6]}]),
+        ),
+        "thin_wall[0].end",
+        ["every thin_wall object must lie inside [domain]", "0.6 > domain.max"],
+    ),
     (
         "fluid-outside-tank",
         _with(("fluid[0].min", [-0.1, 0.0])),

@@ -21,7 +21,9 @@ from porisph_jax.step import make_step
 D = 0.02
 
 
-def _scene(*, walls=True, free_surface=True, turbulence=True, periodic=False, depth=0.1):
+def _scene(
+    *, walls=True, free_surface=True, turbulence=True, periodic=False, depth=0.1, thin=False
+):
     raw = {
         "scene": {"name": "step", "dim": 2, "dx": D, "dt": 1e-3},
         "physics": {"turbulence": turbulence},
@@ -32,6 +34,8 @@ def _scene(*, walls=True, free_surface=True, turbulence=True, periodic=False, de
         raw["wall"] = [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.16]}]
     if periodic:
         raw["domain"] = {"min": [0.0, 0.0], "max": [0.2, depth]}
+    if thin:
+        raw["thin_wall"] = [{"start": [0.1, 0.04], "end": [0.1, 0.16]}]
     return build_scene(config.parse_config(raw))
 
 
@@ -52,10 +56,13 @@ def _sub_jaxprs(params):
 
 
 def primitive_counts(jaxpr, counts=None) -> Counter:
-    """Primitive name -> number of equations, through every sub-jaxpr."""
+    """Primitive name -> number of equations, through every sub-jaxpr; the key
+    ``"scope:thin_walls"`` counts the equations traced under the thin walls' name scope."""
     counts = Counter() if counts is None else counts
     for eqn in jaxpr.eqns:
         counts[eqn.primitive.name] += 1
+        if neighbors.THIN_SCOPE in str(eqn.source_info.name_stack):
+            counts["scope:" + neighbors.THIN_SCOPE] += 1
         for sub in _sub_jaxprs(eqn.params):
             primitive_counts(sub, counts)
     return counts
@@ -76,7 +83,7 @@ def traced(**flags) -> Counter:
 
 
 def total(counts: Counter) -> int:
-    return sum(counts.values())
+    return sum(v for k, v in counts.items() if not k.startswith("scope:"))
 
 
 def test_eigenvalue_only_with_a_free_surface():
@@ -103,6 +110,15 @@ def test_no_walls_traces_no_marker_gathers():
     assert periodic["gather"] < tank["gather"]
     assert total(periodic) < total(tank)
     assert periodic["eigh"] == 0
+
+
+def test_no_thin_wall_code_without_thin_walls():
+    scope = "scope:" + neighbors.THIN_SCOPE
+    plain = traced(free_surface=False)
+    thin = traced(free_surface=False, thin=True)
+    assert plain[scope] == 0  # the visibility test and the move guard are not traced
+    assert thin[scope] > 0
+    assert total(plain) < total(thin)
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,18 @@ from porisph_jax import cases
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "name", ["hydrostatic", "dam_break", "hydrostatic_3d", "forchheimer_column", "porous_column"]
+    "name",
+    [
+        "hydrostatic",
+        "dam_break",
+        "hydrostatic_3d",
+        "forchheimer_column",
+        "porous_column",
+        "thin_wall_partition",
+        "thin_wall_gap",
+        "sheet_pile_column",
+        "thin_wall_3d",
+    ],
 )
 def test_case_passes(name):
     res = cases.run_case(name, progress=False)

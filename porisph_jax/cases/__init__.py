@@ -21,6 +21,10 @@ CASES = {
     "dam_break": "porisph_jax.cases.dam_break",
     "forchheimer_column": "porisph_jax.cases.forchheimer_column",
     "porous_column": "porisph_jax.cases.porous_column",
+    "thin_wall_partition": "porisph_jax.cases.thin_wall",
+    "thin_wall_gap": "porisph_jax.cases.thin_wall",
+    "thin_wall_3d": "porisph_jax.cases.thin_wall",
+    "sheet_pile_column": "porisph_jax.cases.porous_column",
 }
 
 
