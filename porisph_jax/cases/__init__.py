@@ -24,6 +24,10 @@ CASES = {
     "water_clock": "porisph_jax.cases.water_clock",
     "liu1999": "porisph_jax.cases.liu1999",
     "robustness": "porisph_jax.cases.robustness",
+    "thin_wall_partition": "porisph_jax.cases.thin_wall",
+    "thin_wall_gap": "porisph_jax.cases.thin_wall",
+    "thin_wall_3d": "porisph_jax.cases.thin_wall",
+    "sheet_pile_column": "porisph_jax.cases.porous_column",
 }
 
 
