@@ -126,3 +126,33 @@ def _hold(x_old, x_new, u_new, walls):
         u_new = jnp.where(hit[:, None], u_new - jnp.sum(u_new * n, -1, keepdims=True) * n, u_new)
         held = held | hit
     return x_new, u_new, held
+
+
+def hold_at_walls(x_new, u_new, pairs, x_all, boundary, n_fluid: int, n_wall: int):
+    """Keep fluid particles out of the ordinary walls: (x, u, held), held (n,) bool.
+
+    [beyond the thesis] The walls repel the fluid through the pressure only, and a
+    free-surface particle (P = 0: a surge tip, a splash, the water line on a wall) feels
+    none: it can sink through the wall's layers and leave the tank (the porous column
+    and the falling-slab impacts lost 0.5 % of their water that way). Each fluid
+    particle's nearest wall particle j (among its neighbours) gives the local wall
+    surface, the marker X_J = x_j + d_j n_j and the normal n_j; a particle whose new
+    position lies behind it, s = (x - X_J) . n_j < 0, is put back on the surface,
+    x <- x - s n_j, and the part of its velocity into the wall is removed (tangential
+    motion kept). At rest and in ordinary flow no particle comes near (the first fluid
+    layer stays ~d from the surface), so nothing changes there.
+    """
+    is_wall = pairs.valid & (pairs.j >= n_fluid) & (pairs.j < n_fluid + n_wall)
+    r = jnp.where(is_wall, pairs.r, jnp.inf)
+    k = jnp.argmin(r, axis=1)
+    has = jnp.isfinite(jnp.min(r, axis=1))
+    j = jnp.take_along_axis(pairs.j, k[:, None], axis=1)[:, 0]
+    b = jnp.clip(j - n_fluid, 0, n_wall - 1)
+    normal, dist = boundary.normal[b], boundary.dist[b]
+    marker = x_all[jnp.clip(j, 0, x_all.shape[0] - 1)] + dist[:, None] * normal
+    s = jnp.sum((x_new - marker) * normal, axis=-1)
+    held = has & (s < 0.0)
+    x_out = jnp.where(held[:, None], x_new - s[:, None] * normal, x_new)
+    un = jnp.sum(u_new * normal, axis=-1)
+    u_out = jnp.where((held & (un < 0.0))[:, None], u_new - un[:, None] * normal, u_new)
+    return x_out, u_out, held

@@ -110,6 +110,7 @@ def stats_summary(result: simulate.RunResult, scene) -> dict:
         "rebuild_s": t_rebuild,
         "rebuild_share": float(result.rebuilds * t_rebuild / max(result.wall_s, 1e-12)),
         "step_ms": 1e3 * result.wall_s / max(result.steps, 1),
+        "wall_held_total": int(np.sum(st["wall_held"])) if "wall_held" in st else 0,
     }
 
 

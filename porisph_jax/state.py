@@ -278,7 +278,9 @@ class StepStats(_Replace):
     nonfinite: number of fluid particles with a non-finite x, u or p;
     thin_crossings: fluid particles whose move x^n -> x^{n+1} crossed a thin wall this
     step (0 without thin walls, METHOD.md §8); thin_held: fluid particles whose move
-    would have crossed one and was held on its side (``boundary.hold_at_thin_walls``).
+    would have crossed one and was held on its side (``boundary.hold_at_thin_walls``);
+    wall_held: fluid particles put back on an ordinary wall's surface this step
+    (``boundary.hold_at_walls``).
     """
 
     cg_iters: Array
@@ -294,6 +296,7 @@ class StepStats(_Replace):
     nonfinite: Array
     thin_crossings: Array
     thin_held: Array
+    wall_held: Array
 
 
 @dataclass(frozen=True)

@@ -217,6 +217,10 @@ def make_step(facts: SceneFacts, medium_fn=None):
             )
         u_new = u_star - scale * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
+        if facts.n_wall > 0:
+            x_new, u_new, wall_held = bc.hold_at_walls(
+                x_new, u_new, pairs, x, boundary, nf, facts.n_wall
+            )
         if facts.thin:  # no fluid particle crosses a thin wall (§8)
             x_new, u_new, held = bc.hold_at_thin_walls(x_f, x_new, u_new, boundary.thin)
 
@@ -247,6 +251,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
             if facts.thin
             else jnp.zeros((), jnp.int32),
             thin_held=jnp.sum(held) if facts.thin else jnp.zeros((), jnp.int32),
+            wall_held=jnp.sum(wall_held) if facts.n_wall > 0 else jnp.zeros((), jnp.int32),
         )
         new = particles.set(
             x=jnp.concatenate([x_new, x[nf:]]),

@@ -1,0 +1,44 @@
+"""Wall boundary helpers (``porisph_jax.boundary``): the wall guard on a tank floor."""
+
+import jax.numpy as jnp
+import numpy as np
+
+from porisph_jax import boundary, config, neighbors
+from porisph_jax.scene import build_scene
+
+D = 0.02
+
+
+def _tank():
+    raw = {
+        "scene": {"name": "guard", "dim": 2, "dx": D, "t_end": 0.1, "dt": 1e-3},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.1]}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.2]}],
+    }
+    return build_scene(config.parse_config(raw))
+
+
+def test_a_particle_moved_behind_the_floor_is_put_back_on_it_and_stops_sinking():
+    scene = _tank()
+    facts, nf = scene.facts, scene.facts.n_fluid
+    x = scene.particles.x
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    pairs = neighbors.fluid_pairs(x, nbrs, facts, scene.boundary)
+    x_f = np.asarray(x[:nf])
+    bottom_mid = int(np.argmin(np.abs(x_f[:, 0] - 0.1) + 10 * x_f[:, 1]))
+    x_new = x_f.copy()
+    x_new[bottom_mid, 1] = -0.004  # 4 mm into the floor (surface z = 0)
+    u_new = np.zeros_like(x_f)
+    u_new[bottom_mid] = [0.3, -2.0]
+    xo, uo, held = boundary.hold_at_walls(
+        jnp.asarray(x_new), jnp.asarray(u_new), pairs, x, scene.boundary, nf, facts.n_wall
+    )
+    xo, uo, held = map(np.asarray, (xo, uo, held))
+    assert held.sum() == 1 and held[bottom_mid]
+    np.testing.assert_allclose(xo[bottom_mid], [x_new[bottom_mid, 0], 0.0], atol=1e-12)
+    np.testing.assert_allclose(uo[bottom_mid], [0.3, 0.0], atol=1e-12)  # tangential kept
+    others = np.arange(nf) != bottom_mid
+    np.testing.assert_array_equal(xo[others], x_new[others])
+    np.testing.assert_array_equal(uo[others], u_new[others])
