@@ -57,3 +57,13 @@ def test_liu1999_eta_of_the_initial_layout_matches_the_measured_t0_profile():
     inside = (centres > 0.3) & (centres < 0.59)
     half = 0.5 * porous_spacing(cfg.porous[0].eps0, cfg.scene.dx, 2)
     np.testing.assert_allclose(eta[inside], 0.015 + half)
+
+
+def test_float32_variant_of_a_case_loosens_only_the_cg_tolerance():
+    from porisph_jax.cases import F32_CG_RTOL, in_dtype
+
+    cfg = load_case("hydrostatic")
+    f32 = in_dtype(cfg, "float32")
+    assert f32.scene.dtype == "float32" and f32.numerics.cg_rtol == F32_CG_RTOL
+    assert f32.scene.dx == cfg.scene.dx and f32.fluid == cfg.fluid
+    assert in_dtype(cfg, "float64") is cfg and in_dtype(cfg, None) is cfg
