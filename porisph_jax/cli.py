@@ -55,6 +55,9 @@ def _run(args) -> int:
     return 0
 
 
+_VERDICT = {True: "PASSED", False: "FAILED", None: "NOT JUDGED"}
+
+
 def _validate(args) -> int:
     from porisph_jax import cases, io
 
@@ -69,11 +72,11 @@ def _validate(args) -> int:
         io.atomic_write_text(args.json, text)
     metrics = ", ".join(f"{k} {v:.4g}" for k, v in res["metrics"].items() if isinstance(v, float))
     print(
-        f"porisph validate {args.case}: {'PASSED' if res['passed'] else 'FAILED'} "
+        f"porisph validate {args.case}: {_VERDICT[res['passed']]} "
         f"(dx {res['dx']}, {res['n_particles']} particles, {res['steps']} steps, "
         f"wall {res['wall_s']:.1f} s, compile {res['compile_s']:.1f} s): {metrics}"
     )
-    return 0 if res["passed"] else 1
+    return 1 if res["passed"] is False else 0
 
 
 def _table(args) -> int:

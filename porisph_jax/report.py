@@ -34,6 +34,10 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _verdict(passed) -> str:
+    return "not judged" if passed is None else ("pass" if passed else "FAIL")
+
+
 def table(records: list[dict]) -> str:
     lines = [
         "| case | d [m] | dtype | particles | steps | metric (value / threshold) | "
@@ -55,7 +59,7 @@ def table(records: list[dict]) -> str:
         cg = r.get("solver", {}).get("cg_iters_median", "")
         lines.append(
             f"| {r['case']} | {r['dx']} | {r.get('dtype', '')} | {r['n_particles']} | "
-            f"{r['steps']} | {'; '.join(parts)} | {'pass' if r['passed'] else 'FAIL'} | "
+            f"{r['steps']} | {'; '.join(parts)} | {_verdict(r['passed'])} | "
             f"{r['wall_s']:.1f} | {r['compile_s']:.1f} | {_fmt(cg)} |"
         )
     return "\n".join(lines) + "\n"

@@ -28,7 +28,8 @@ from porisph_jax import cases
     ],
 )
 def test_case_passes(name):
-    res = cases.run_case(name, progress=False)
+    target = cases.load_case(name).validation.get("target_dx")  # judged only at that d
+    res = cases.run_case(name, dx=target, progress=False)
     failed = {
         k: (res["metrics"][k], res["thresholds"][k]) for k, ok in res["checks"].items() if not ok
     }

@@ -4,7 +4,8 @@ Each case is a TOML config in this folder (its acceptance thresholds sit in its
 ``[validation]`` table, next to a comment saying where they come from) and a Python
 function that runs it, compares with its reference and returns the result record:
 ``case, dx, n_particles, steps, wall_s, compile_s, metrics{...}, thresholds{...},
-passed``. ``wall_s`` excludes compilation, which ``compile_s`` reports.
+passed`` (None when the case judges nothing at this d or dtype). ``wall_s`` excludes
+compilation, which ``compile_s`` reports.
 """
 
 from __future__ import annotations
@@ -115,6 +116,6 @@ def record(cfg, scene, result, metrics: dict, thresholds: dict, checks: dict, so
         "metrics": metrics,
         "thresholds": thresholds,
         "checks": checks,
-        "passed": bool(all(checks.values())),
+        "passed": bool(all(checks.values())) if checks else None,  # None: nothing judged
         "solver": solver,
     }
