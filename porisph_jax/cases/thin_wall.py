@@ -62,7 +62,7 @@ def run(cfg, dx=None, progress=True) -> dict:
         t_row, r_row, h_row = [], [], []
         for (lo, hi), level in zip(sides, levels, strict=True):
             m = _in_range(x, lo, hi)
-            t_row.append(surface_height(x[m], d) + 0.5 * d)
+            t_row.append(surface_height(x[m], d))  # top particle + d/2
             err = p[m] - rho * g * (level - x[m, -1])
             r_row.append(np.sqrt(np.mean(err**2)) / (rho * g * level))
             h_row.append(float(np.mean(p[m] / (rho * g) + x[m, -1])))
