@@ -66,7 +66,13 @@ def _validate(args) -> int:
             f"porisph: unknown case '{args.case}'; known: {', '.join(cases.CASES)}", file=sys.stderr
         )
         return 2
-    res = cases.run_case(args.case, dx=args.dx, progress=not args.quiet, dtype=args.dtype)
+    from porisph_jax.simulate import SimulationError
+
+    try:
+        res = cases.run_case(args.case, dx=args.dx, progress=not args.quiet, dtype=args.dtype)
+    except SimulationError as err:  # the reason the run stopped, not a traceback
+        print(f"porisph validate {args.case}: the run stopped: {err}", file=sys.stderr)
+        return 1
     text = json.dumps(io.jsonable(res), indent=2)
     if args.json:
         io.atomic_write_text(args.json, text)
