@@ -132,4 +132,6 @@ def test_adaptive_run_reacts_to_the_speed():
         assert dts[k] == pytest.approx(want, rel=1e-9)
     assert float(result.particles.t) == pytest.approx(0.07, rel=1e-12)
     assert len(np.unique(np.round(dts, 12))) >= 3  # dt changed between chunks
-    assert np.max(result.stats["cfl"]) < 0.3  # the measured Courant number stays bounded
+    # the measured Courant number stays bounded: 0.2 is aimed at from the previous
+    # chunk's speed, and the collapse accelerates the front within a 10-step chunk
+    assert np.max(result.stats["cfl"]) < 0.4
