@@ -35,7 +35,7 @@ def outward_normal(lmat, vol_all, pairs, lam):
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
     safe = jnp.where(ok[:, None, None], lmat, eye)
     vec = -jnp.linalg.solve(safe, gsum[..., None])[..., 0]
-    norm = jnp.linalg.norm(vec, axis=-1)
+    norm = operators.safe_norm(vec)
     has = norm > 0.0
     return jnp.where(has[:, None], vec / jnp.where(has, norm, 1.0)[:, None], 0.0)
 

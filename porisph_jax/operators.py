@@ -14,6 +14,17 @@ import jax.numpy as jnp
 from porisph_jax import kernels
 
 
+def safe_norm(v):
+    """|v| over the last axis with a finite derivative at v = 0 (STYLE.md habit 6).
+
+    ``jnp.linalg.norm`` has the tangent v . dv / |v| = 0/0 there (the first step from
+    rest), which makes forward-mode derivatives NaN; here the tangent at 0 is 0.
+    """
+    s = jnp.sum(v * v, axis=-1)
+    ok = s > 0.0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, s, 1.0)), 0.0)
+
+
 def gather(values_all, pairs):
     """Neighbour values a_j, shape (R, K, ...)."""
     return values_all[pairs.j]

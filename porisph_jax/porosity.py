@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from porisph_jax import kernels
+from porisph_jax import kernels, operators
 from porisph_jax.state import Materials, Params, PorousMarkers, SceneFacts, _pytree
 
 Array = jax.Array
@@ -140,7 +140,7 @@ def implicit_drag_update(u, accel, scale, a, b):
     s a (fine sand: s a ~ 20 at the thesis step); equals :func:`explicit_drag_update` to
     first order in s.
     """
-    speed = jnp.linalg.norm(u, axis=-1)
+    speed = operators.safe_norm(u)
     return (u + scale[:, None] * accel) / (1.0 + scale * (a + b * speed))[:, None]
 
 
@@ -149,5 +149,5 @@ def explicit_drag_update(u, accel, scale, a, b):
 
     Unstable once s (a + 2 b |UD|) > 2; kept to show it (tests), not used by the solver.
     """
-    speed = jnp.linalg.norm(u, axis=-1)
+    speed = operators.safe_norm(u)
     return u + scale[:, None] * (accel - (a + b * speed)[:, None] * u)

@@ -30,7 +30,8 @@ def _boundary_zeros(facts: SceneFacts, like, trailing=()):
 def eddy_viscosity(u_int_rows, u_int_all, vol_all, pairs, params: Params, facts: SceneFacts):
     """Smagorinsky nuT = (Cs Delta)^2 S, Delta = 2.4 d (§1, T2.7)."""
     s2 = operators.strain_rate_sq(u_int_rows, u_int_all, vol_all, pairs)
-    s = jnp.sqrt(jnp.where(s2 > 0.0, s2, 0.0))
+    ok = s2 > 0.0
+    s = jnp.where(ok, jnp.sqrt(jnp.where(ok, s2, 1.0)), 0.0)  # finite derivative at 0
     return (params.cs * 2.4 * facts.dx) ** 2 * s
 
 
@@ -116,7 +117,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         accel = params.gravity + visc
         scale = (eps * dt / cr)[:, None]
         if facts.porous:
-            speed_d = jnp.linalg.norm(u_f, axis=-1)
+            speed_d = operators.safe_norm(u_f)
             force = accel - (medium.a + medium.b * speed_d)[:, None] * u_f
             u_star = porosity.implicit_drag_update(u_f, accel, scale[:, 0], medium.a, medium.b)
         else:
@@ -191,7 +192,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
 
         u_new_all = with_walls(u_new)
         div_new = operators.divergence(u_new, u_new_all, vol_all, pairs)
-        speed = jnp.linalg.norm(u_new, axis=-1) / eps
+        speed = operators.safe_norm(u_new) / eps
         finite = (
             jnp.all(jnp.isfinite(x_new), axis=-1)
             & jnp.all(jnp.isfinite(u_new), axis=-1)
