@@ -284,7 +284,24 @@ def make_rollout(
     return rollout
 
 
-def check(stats: StepStats, first_step: int = 0) -> None:
+@_pytree
+@dataclass(frozen=True)
+class Health:
+    """What ``check`` reads of the step statistics: overflow and nonfinite per step.
+
+    (Keep this, not the whole ``StepStats``, as the auxiliary output of a derivative:
+    under ``jax.jacfwd`` the CG iteration count of the tangent solves is batched.)
+    """
+
+    overflow: Array
+    nonfinite: Array
+
+
+def health(stats: StepStats) -> Health:
+    return Health(overflow=stats.overflow, nonfinite=stats.nonfinite)
+
+
+def check(stats: StepStats | Health, first_step: int = 0) -> None:
     """Raise ``SimulationError`` for a non-finite value or a neighbour-buffer overflow.
 
     ``stats`` from a rollout (any leading batch axes). Call it after every rollout whose
