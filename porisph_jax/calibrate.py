@@ -533,7 +533,7 @@ def calibrate(
 
         return call
 
-    jac_of = _memo(make_jac)
+    jac_of = dj.memo(make_jac)
 
     def jac_fn(z):
         (r, jz), m = dj.run(holder["model"], jac_of, jnp.asarray(z))
@@ -570,25 +570,13 @@ def calibrate(
     )
 
 
-def _memo(make):
-    """``make(model)``, built once per model (so that each compiles once)."""
-    built: dict = {}
-
-    def get(model):
-        if id(model) not in built:
-            built.clear()
-            built[id(model)] = (model, make(model))
-        return built[id(model)][1]
-
-    return get
-
-
 def _lbfgs(holder, obs, z0, lo, hi, max_iter, tol, t0, history):
     """scipy L-BFGS-B on z = ln theta with the reverse-mode gradient."""
     from scipy.optimize import minimize
 
     def make_grad(m):
         misfit = make_misfit(m, obs)
+
         def f_of_z(z):
             f, stats = misfit(jnp.exp(z))
             return f, dj.health(stats)
@@ -601,7 +589,7 @@ def _lbfgs(holder, obs, z0, lo, hi, max_iter, tol, t0, history):
 
         return call
 
-    grad_of = _memo(make_grad)
+    grad_of = dj.memo(make_grad)
 
     def fun(z):
         (f, g), m = dj.run(holder["model"], grad_of, jnp.asarray(z))

@@ -301,6 +301,79 @@ def health(stats: StepStats) -> Health:
     return Health(overflow=stats.overflow, nonfinite=stats.nonfinite)
 
 
+def update_batch(particles: Particles, nbrs, boundary, facts: SceneFacts):
+    """Update a batch of neighbour lists (leading batch axis) with one shared decision.
+
+    Under ``jax.vmap`` jax-md's ``lax.cond`` (rebuild or keep) becomes a select that
+    rebuilds every list at every step; here the cond is taken once for the batch, on
+    "any member moved by half the skin", and inside it each member keeps its list unless
+    it needs the rebuild itself, exactly as it would alone.
+    """
+    pos = jax.vmap(lambda x: neighbors.union_positions(x, boundary, facts))(particles.x)
+    need = jnp.any(jax.vmap(lambda nb, q: neighbors.needs_rebuild(nb, q, facts))(nbrs, pos))
+    return lax.cond(need, lambda: jax.vmap(lambda nb, q: nb.update(q))(nbrs, pos), lambda: nbrs)
+
+
+def make_batched_rollout(
+    facts: SceneFacts,
+    n_records: int,
+    every: int,
+    probes: tuple[Probe, ...] = (),
+    checkpoint: str = "chunk",
+    medium_fn=None,
+):
+    """``rollout(params_b, particles0, nbrs0, boundary) -> Rollout`` for a batch.
+
+    ``params_b``: Params whose leaves have a leading batch axis B; the initial state and
+    neighbour list are shared. The same steps as ``make_rollout`` per member (the
+    physics vmapped, the neighbour update by ``update_batch``), so each member's result
+    equals its own ``make_rollout`` run to rounding; every output has the axis B first.
+    """
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint '{checkpoint}': one of {', '.join(CHECKPOINTS)}")
+    vstep = jax.vmap(make_step(facts, medium_fn, update_neighbors=False), (0, 0, None, 0))
+    vmeasure = jax.vmap(
+        lambda p, nb, par, b: measure(probes, p, nb, b, par, facts), (0, 0, 0, None)
+    )
+    probes = tuple(probes)
+
+    def one_step(carry, boundary, params_b):
+        p, nb = carry
+        nb_new = update_batch(p, nb, boundary, facts)
+        p, _, stats = vstep(p, nb_new, boundary, params_b)
+        rebuilt = jnp.any(nb_new.reference_position != nb.reference_position, axis=(1, 2))
+        return (p, nb_new), stats.set(rebuilt=rebuilt)
+
+    if checkpoint == "step":
+        one_step = jax.checkpoint(one_step)
+
+    def chunk(carry, boundary, params_b):
+        return lax.scan(lambda c, _: one_step(c, boundary, params_b), carry, None, length=every)
+
+    if checkpoint != "none":
+        chunk = jax.checkpoint(chunk)
+
+    def rollout(params_b: Params, particles0: Particles, nbrs0, boundary) -> Rollout:
+        size = jax.tree_util.tree_leaves(params_b)[0].shape[0]
+        bcast = lambda a: jnp.broadcast_to(a, (size,) + jnp.shape(a))  # noqa: E731
+        carry = jax.tree_util.tree_map(bcast, (particles0, nbrs0))
+
+        def outer(carry, _):
+            carry, stats = chunk(carry, boundary, params_b)
+            p, nb = carry
+            nb = update_batch(p, nb, boundary, facts)
+            return (p, nb), (vmeasure(p, nb, params_b, boundary), stats)
+
+        rec0 = vmeasure(carry[0], carry[1], params_b, boundary)
+        (p, nb), (recs, stats) = lax.scan(outer, carry, None, length=n_records)
+        swap = lambda a: jnp.moveaxis(a, 2, 0)  # noqa: E731  (records, every, B) -> B first
+        stats = jax.tree_util.tree_map(swap, stats)
+        records = jnp.concatenate([rec0[:, None], jnp.moveaxis(recs, 1, 0)], axis=1)
+        return Rollout(particles=p, nbrs=nb, records=records, stats=stats)
+
+    return rollout
+
+
 def check(stats: StepStats | Health, first_step: int = 0) -> None:
     """Raise ``SimulationError`` for a non-finite value or a neighbour-buffer overflow.
 
@@ -383,12 +456,33 @@ class Model:
         s = self.scene
         return fn(self.params(theta), s.particles, self.nbrs0, s.boundary)
 
+    def batch_outputs(self, thetas) -> Rollout:
+        """Rollouts at every row of ``thetas`` (B, K) as one batch (every output B first)."""
+        fn = make_batched_rollout(
+            self.scene.facts, self.n_records, self.every, self.probes, self.checkpoint
+        )
+        s = self.scene
+        return fn(jax.vmap(self.params)(thetas), s.particles, self.nbrs0, s.boundary)
+
     def grown(self) -> Model:
         """The same model with 1.25 times the neighbour-buffer room."""
         m = self.capacity_multiplier * 1.25
         return Model(
             self.scene, self.keys, self.n_steps, self.every, self.probes, self.checkpoint, m
         )
+
+
+def memo(make):
+    """``make(model)``, built once per model (each compiles once; a grown model anew)."""
+    built: dict = {}
+
+    def get(model):
+        if id(model) not in built:
+            built.clear()
+            built[id(model)] = (model, make(model))
+        return built[id(model)][1]
+
+    return get
 
 
 def run(model: Model, make_fn, *args, max_grow: int = 6):

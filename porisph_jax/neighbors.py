@@ -95,6 +95,13 @@ def neighbor_fn(facts: SceneFacts, capacity_multiplier: float = 1.3):
     )
 
 
+def needs_rebuild(nbrs, positions, facts: SceneFacts) -> Array:
+    """True if ``nbrs.update(positions)`` would rebuild: a point moved by more than half
+    the skin since the last build (jax-md's test, with the scene's displacement)."""
+    disp = jax.vmap(displacement(facts))(positions, nbrs.reference_position)
+    return jnp.any(jnp.sum(disp**2, axis=-1) > (0.5 * facts.skin) ** 2)
+
+
 def overflowed(nbrs) -> Array:
     """True if the neighbour (or cell) buffer overflowed: reallocate and redo the chunk."""
     return nbrs.did_buffer_overflow

@@ -71,17 +71,22 @@ def lattice_references(vol_f, facts: SceneFacts):
     )
 
 
-def make_step(facts: SceneFacts, medium_fn=None):
+def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
     """Build the step function for a scene.
 
     ``medium_fn(x, pairs, facts) -> Medium`` replaces the scene's medium (open water, or
     the porous medium of its markers) by a custom model; None uses the scene's.
+    ``update_neighbors`` False: the step uses ``nbrs`` as given (the caller updates it,
+    as the batched rollout of ``differentiable`` does for a whole batch at once).
     """
     nf = facts.n_fluid
 
     def step(particles: Particles, nbrs, boundary: Boundary, params: Params):
         rho, dt = params.rho, params.dt
-        nbrs_new = nbrs.update(neighbors.union_positions(particles.x, boundary, facts))
+        if update_neighbors:
+            nbrs_new = nbrs.update(neighbors.union_positions(particles.x, boundary, facts))
+        else:
+            nbrs_new = nbrs
         rebuilt = jnp.any(nbrs_new.reference_position != nbrs.reference_position)
         x = particles.x
         pairs = neighbors.fluid_pairs(x, nbrs_new, facts)

@@ -1,0 +1,208 @@
+"""Batched runs and parameter sweeps: ``porisph sweep CONFIG --set KEY=V1,V2,...``.
+
+Every combination of the ``--set`` values (their Cartesian product) is a variant. The
+keys split in two:
+
+* traced keys (``differentiable.TRACED_KEYS``: alpha, beta, D50 per material, CM, the
+  relaxation alpha_r, viscosity, ...) keep the particle layout: all their variants run
+  as one ``jax.vmap`` batch of ``differentiable.Model.outputs`` on one device;
+* any other config key (levels, geometry, d, eps0, ...) changes the layout: its
+  variants build their own scene and run one after another, each with the batch of the
+  traced variants.
+
+Each variant runs to t_end in one compiled call (no output frames) and gives a summary
+(:func:`summarise`); :func:`write` puts one ``summary.json`` per variant and a combined
+``sweep.csv`` / ``sweep.json`` into the output folder.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from porisph_jax import differentiable as dj
+from porisph_jax import io, job
+from porisph_jax.config import ConfigError, SceneConfig
+from porisph_jax.scene import build_scene
+from porisph_jax.simulate import steps_to
+
+DEFAULT_PROBES = (dj.Probe("velocity"),)
+
+
+def parse_set(text: str, source: str = "--set") -> tuple[str, list]:
+    """``"KEY=V1,V2,..."`` -> (KEY, [V1, V2, ...]) (numbers where they parse)."""
+    if "=" not in text:
+        raise ConfigError(
+            source, text, "expected KEY=V1,V2,... (e.g. porous[0].alpha_factor=0.8,1.2)"
+        )
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    items = [v.strip() for v in raw.split(",") if v.strip()]
+    if not key or not items:
+        raise ConfigError(source, text, "expected KEY=V1,V2,... with at least one value")
+    values = []
+    for item in items:
+        try:
+            values.append(int(item) if item.lstrip("-").isdigit() else float(item))
+        except ValueError:
+            values.append(item)
+    return key, values
+
+
+def split_keys(sets: dict) -> tuple[dict, dict]:
+    """(traced, layout): the --set keys that are vmapped and those run in sequence."""
+    traced = {k: v for k, v in sets.items() if dj.is_traced_key(k)}
+    layout = {k: v for k, v in sets.items() if not dj.is_traced_key(k)}
+    return traced, layout
+
+
+def _product(sets: dict) -> list[dict]:
+    keys = list(sets)
+    return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*sets.values())]
+
+
+def _numeric(sets: dict, source: str) -> None:
+    for key, values in sets.items():
+        for v in values:
+            if not isinstance(v, (int, float)):
+                raise ConfigError(source, key, f"a traced parameter takes numbers, got {v!r}")
+
+
+def batch_outputs(model: dj.Model, thetas, batched: bool = True):
+    """Rollouts of ``model`` at every row of ``thetas`` (B, K), checked (``dj.check``).
+
+    batched: one ``jax.vmap`` call; False: B calls of the same compiled function (one
+    after another). Returns (list of B numpy Rollouts, the model that had enough
+    neighbour room, wall_s of the runs, compile_s).
+    """
+    thetas = jnp.asarray(thetas, model.scene.params.dt.dtype)
+    timing = {"compile_s": 0.0}
+
+    def make(m):
+        def one(th):
+            out = m.outputs(th)
+            return out, dj.health(out.stats)
+
+        def many(th):
+            out = m.batch_outputs(th)
+            return out, dj.health(out.stats)
+
+        t0 = time.perf_counter()
+        if batched:
+            fn = jax.jit(many).lower(thetas).compile()
+        else:
+            single = jax.jit(one).lower(thetas[0]).compile()
+
+            def fn(th):
+                outs = [single(th[b]) for b in range(th.shape[0])]
+                return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *outs)
+
+        timing["compile_s"] += time.perf_counter() - t0
+
+        def run(th):
+            out = fn(th)
+            jax.block_until_ready(out)
+            return out
+
+        return run
+
+    build = dj.memo(make)
+    build(model)  # compile outside the timed call
+    t0 = time.perf_counter()
+    out, model = dj.run(model, build, thetas)
+    wall_s = time.perf_counter() - t0
+    host = jax.tree_util.tree_map(np.asarray, out)
+    rollouts = [jax.tree_util.tree_map(lambda a, b=b: a[b], host) for b in range(len(thetas))]
+    return rollouts, model, wall_s, timing["compile_s"]
+
+
+def summarise(rollout, model: dj.Model) -> dict:
+    """Scalar summary of one variant's rollout."""
+    st = rollout.stats
+    names = [p.kind + (str(list(p.at)) if p.at else "") for p in model.probes]
+    volume = np.asarray(st.volume).reshape(-1)
+    return {
+        "steps": int(model.n_records * model.every),
+        "t_end": float(model.times[-1]),
+        "u_mean_final": float(rollout.records[-1][names.index("velocity")])
+        if "velocity" in names
+        else None,
+        "probes_final": dict(zip(names, np.asarray(rollout.records[-1]).tolist(), strict=True)),
+        "max_speed": float(np.max(st.max_speed)),
+        "max_cfl": float(np.max(st.cfl)),
+        "max_div": float(np.max(st.max_div)),
+        "volume_drift": float(abs(volume[-1] - volume[0]) / volume[0]) if volume[0] else 0.0,
+        "cg_iters_mean": float(np.mean(st.cg_iters)),
+        "cg_iters_max": int(np.max(st.cg_iters)),
+        "n_surface_final": int(np.asarray(st.n_surface).reshape(-1)[-1]),
+        "rebuilds": int(np.sum(st.rebuilt)),
+    }
+
+
+def sweep(
+    cfg: SceneConfig,
+    sets: dict,
+    *,
+    every: int = 10,
+    probes=DEFAULT_PROBES,
+    batched: bool = True,
+    progress: bool = False,
+) -> list[dict]:
+    """Run every variant of ``sets`` (key -> values); returns one summary per variant."""
+    job.enable_dtype(cfg)
+    traced, layout = split_keys(sets)
+    _numeric(traced, cfg.source)
+    first = {k: v[0] for k, v in traced.items()}
+    results = []
+    for lay in _product(layout) or [{}]:
+        variant_cfg = cfg.override({**lay, **first}) if (lay or first) else cfg
+        scene = build_scene(variant_cfg)
+        keys = tuple(traced)
+        n_steps = steps_to(variant_cfg.scene.t_end, float(scene.params.dt))
+        model = dj.Model(scene, keys, n_steps, min(every, n_steps), tuple(probes))
+        combos = _product(traced) or [{}]
+        thetas = np.array([[c[k] for k in keys] for c in combos], float).reshape(len(combos), -1)
+        if progress:
+            print(
+                f"porisph sweep: {lay or 'base layout'}: {len(combos)} traced variant(s), "
+                f"{scene.facts.n_particles} particles, {n_steps} steps",
+                flush=True,
+            )
+        rollouts, model, wall_s, compile_s = batch_outputs(model, thetas, batched)
+        for combo, ro in zip(combos, rollouts, strict=True):
+            summary = {"values": {**lay, **combo}, **summarise(ro, model)}
+            summary["batch"] = {
+                "size": len(combos),
+                "vmapped": batched,
+                "wall_s": wall_s,
+                "compile_s": compile_s,
+                "n_particles": scene.facts.n_particles,
+            }
+            results.append(summary)
+    return results
+
+
+def write(results: list[dict], out: str | Path) -> Path:
+    """One ``variant_NNN/summary.json`` per variant, ``sweep.json`` and ``sweep.csv``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for i, res in enumerate(results):
+        folder = out / f"variant_{i:03d}"
+        folder.mkdir(exist_ok=True)
+        io.atomic_write_text(folder / "summary.json", json.dumps(io.jsonable(res), indent=2))
+    io.atomic_write_text(out / "sweep.json", json.dumps(io.jsonable(results), indent=2))
+    keys = list(results[0]["values"]) if results else []
+    scalars = [k for k, v in (results[0].items() if results else []) if isinstance(v, (int, float))]
+    with open(out / "sweep.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["variant", *keys, *scalars])
+        for i, res in enumerate(results):
+            writer.writerow([i, *[res["values"][k] for k in keys], *[res[k] for k in scalars]])
+    return out / "sweep.csv"
