@@ -1,9 +1,13 @@
-"""Command line: ``porisph run | validate``.
+"""Command line: ``porisph run | validate | table | calibrate | sweep``.
 
     porisph run [CONFIG] [--out DIR] [--dx D] [--t-end T] [--restart CHECKPOINT]
                 [--checkpoint-frames N]
     porisph validate CASE [--dx D] [--json FILE]
     porisph table [--results DIR]
+    porisph calibrate CONFIG OBS [--fit KEY,KEY] [--method gauss-newton|lbfgs]
+                [--max-iter N] [--dx D] [--json FILE]
+    porisph sweep CONFIG --set KEY=V1,V2,... [--set ...] [--out DIR] [--dx D]
+                [--t-end T] [--sequential]
 
 Errors in the input (config keys, missing files, a checkpoint of another scene or a
 corrupt one) are reported as one clear line and exit code 2, never as a traceback; a run
@@ -83,6 +87,62 @@ def _table(args) -> int:
     return 0
 
 
+def _calibrate(args) -> int:
+    from porisph_jax import calibrate, io, job, simulate
+    from porisph_jax.scene import build_scene
+
+    cfg = job.with_resolution(load_config(args.config), args.dx)
+    obs = calibrate.load_observations(args.obs)
+    keys = [k.strip() for k in args.fit.split(",") if k.strip()] if args.fit else None
+    job.enable_dtype(cfg)
+    scene = build_scene(cfg)
+    print(f"porisph: calibrating {cfg.scene.name} against {args.obs}", file=sys.stderr)
+    try:
+        res = calibrate.calibrate(
+            scene, obs, keys, method=args.method, max_iter=args.max_iter, checkpoint=args.checkpoint
+        )
+    except simulate.SimulationError as err:
+        print(f"porisph: a calibration run stopped: {err}", file=sys.stderr)
+        return 1
+    summary = res.summary()
+    if args.json:
+        io.atomic_write_text(args.json, json.dumps(io.jsonable(summary), indent=2))
+    for key, v in summary["parameters"].items():
+        print(
+            f"{key}: {v['initial']:.6g} -> {v['fitted']:.6g} (std error {v['std_error']:.3g}, "
+            f"dF/dtheta {v['dmisfit_dtheta']:.3g})"
+        )
+    print(
+        f"porisph calibrate: misfit {res.history[0]['misfit']:.4g} -> {res.misfit:.4g} in "
+        f"{res.iterations} iterations ({res.evaluations} gradient evaluations, {res.method}), "
+        f"wall {res.wall_s:.1f} s{'' if res.converged else ' (not converged: iteration cap)'}"
+    )
+    return 0
+
+
+def _sweep(args) -> int:
+    from porisph_jax import job, simulate, sweep
+
+    cfg = job.with_resolution(load_config(args.config), args.dx, args.t_end)
+    sets: dict = {}
+    for text in args.set or []:
+        key, values = sweep.parse_set(text)
+        if key in sets:
+            raise ConfigError("--set", key, "given twice")
+        sets[key] = values
+    if not sets:
+        raise ConfigError("--set", "--set", "nothing to sweep: give --set KEY=V1,V2,...")
+    out = Path(args.out) if args.out else Path("runs") / f"{cfg.scene.name}_sweep"
+    try:
+        results = sweep.sweep(cfg, sets, batched=not args.sequential, progress=not args.quiet)
+    except simulate.SimulationError as err:
+        print(f"porisph: a sweep run stopped: {err}", file=sys.stderr)
+        return 1
+    table = sweep.write(results, out)
+    print(f"porisph sweep: {len(results)} variant(s); table {table}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="porisph", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -110,9 +170,35 @@ def main(argv=None) -> int:
     tab.add_argument("--results", default="benchmarks/results")
     tab.add_argument("--docs", default="docs/validation.md")
     tab.add_argument("--readme", default="README.md")
+    cal = sub.add_parser("calibrate", help="fit traced parameters (alpha, beta) to observations")
+    cal.add_argument("config", help="scene TOML file")
+    cal.add_argument("obs", help="observation TOML file (see porisph_jax.calibrate)")
+    cal.add_argument("--fit", help="comma-separated config keys to fit (default: the file's)")
+    cal.add_argument("--method", choices=["gauss-newton", "lbfgs"], default="gauss-newton")
+    cal.add_argument("--max-iter", type=int, default=20)
+    cal.add_argument("--checkpoint", choices=["chunk", "step", "none"], default="chunk")
+    cal.add_argument("--dx", type=float, help="particle spacing d [m] (dt scales with it)")
+    cal.add_argument("--json", help="write the calibration record to this file")
+    swp = sub.add_parser("sweep", help="run parameter variants (traced ones as one vmap batch)")
+    swp.add_argument("config", help="scene TOML file")
+    swp.add_argument(
+        "--set", action="append", metavar="KEY=V1,V2,...", help="config key and its values"
+    )
+    swp.add_argument("--out", help="output folder (default runs/<scene name>_sweep)")
+    swp.add_argument("--dx", type=float, help="particle spacing d [m] (dt scales with it)")
+    swp.add_argument("--t-end", type=float, help="end time [s]")
+    swp.add_argument("--sequential", action="store_true", help="no vmap: one run after another")
+    swp.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
+    commands = {
+        "run": _run,
+        "validate": _validate,
+        "table": _table,
+        "calibrate": _calibrate,
+        "sweep": _sweep,
+    }
     try:
-        return {"run": _run, "validate": _validate, "table": _table}[args.command](args)
+        return commands[args.command](args)
     except ConfigError as err:
         print(f"porisph: {err}", file=sys.stderr)
         return 2

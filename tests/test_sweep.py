@@ -1,0 +1,91 @@
+"""Batched runs and sweeps (issue 6): a vmap batch equals the same runs one by one."""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from porisph_jax import cases, cli, sweep
+from porisph_jax import differentiable as dj
+from porisph_jax.config import ConfigError, load_config
+from porisph_jax.scene import build_scene
+
+DRAINAGE = Path(__file__).resolve().parents[1] / "examples" / "calibration" / "drainage.toml"
+KEYS = ("porous[0].alpha_factor", "porous[0].beta_factor", "porous[0].d50", "numerics.alpha_r")
+
+
+def test_vmap_batch_equals_sequential_runs():
+    """Drainage (walls, free surface, porous markers, neighbour rebuilds), 3 variants of
+    alpha, beta, D50 and alpha_r: one vmap batch against three runs of one compiled
+    function, float64."""
+    scene = build_scene(load_config(DRAINAGE))
+    model = dj.Model(scene, KEYS, 40, 20, (dj.Probe("velocity"), dj.Probe("level", (0.1,))))
+    thetas = np.array([[0.7, 1.3, 0.002, 0.01], [1.0, 1.0, 0.003, 0.0], [1.4, 0.6, 0.0015, 0.02]])
+    batch, _, _, _ = sweep.batch_outputs(model, thetas, batched=True)
+    seq, _, _, _ = sweep.batch_outputs(model, thetas, batched=False)
+    assert int(np.sum(seq[0].stats.rebuilt)) > 0
+    for b, s in zip(batch, seq, strict=True):
+        np.testing.assert_allclose(b.particles.x, s.particles.x, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b.particles.u, s.particles.u, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b.particles.p, s.particles.p, rtol=1e-10, atol=1e-8)
+        np.testing.assert_allclose(b.records, s.records, rtol=1e-12, atol=1e-14)
+    # the variants differ (the batch did not run one variant three times)
+    assert abs(batch[0].records[-1, 0] - batch[2].records[-1, 0]) > 1e-3
+
+
+def test_parse_set():
+    assert sweep.parse_set("porous[0].alpha_factor=0.8,1.2") == (
+        "porous[0].alpha_factor",
+        [0.8, 1.2],
+    )
+    assert sweep.parse_set("scene.name=a,b") == ("scene.name", ["a", "b"])
+    with pytest.raises(ConfigError, match="KEY=V1"):
+        sweep.parse_set("porous[0].alpha_factor")
+
+
+def test_cli_sweep_traced_and_layout(tmp_path, capsys):
+    """Traced (vmapped) and layout (sequential) keys together: 2 x 2 variants."""
+    cfg = str(cases.config_path("forchheimer_column"))
+    out = tmp_path / "sw"
+    rc = cli.main(
+        [
+            "sweep",
+            cfg,
+            "--set",
+            "porous[0].alpha_factor=0.5,2.0",
+            "--set",
+            "scene.dx=0.04,0.05",
+            "--t-end",
+            "0.02",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert rc == 0
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert len(rows) == 4
+    assert {r["scene.dx"] for r in rows} == {"0.04", "0.05"}
+    for i in range(4):
+        rec = json.loads((out / f"variant_{i:03d}" / "summary.json").read_text())
+        assert rec["values"] == {
+            "scene.dx": float(rows[i]["scene.dx"]),
+            "porous[0].alpha_factor": float(rows[i]["porous[0].alpha_factor"]),
+        }
+    # more linear drag, slower seepage, at either layout
+    by = {(r["scene.dx"], r["porous[0].alpha_factor"]): float(r["u_mean_final"]) for r in rows}
+    for dx in ("0.04", "0.05"):
+        assert by[(dx, "2.0")] < by[(dx, "0.5")]
+    assert "4 variant" in capsys.readouterr().out
+
+
+def test_cli_sweep_bad_key(tmp_path, capsys):
+    cfg = str(cases.config_path("forchheimer_column"))
+    rc = cli.main(["sweep", cfg, "--set", "porous[0].alfa=1,2", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "porous[0].alfa" in capsys.readouterr().err
+    rc = cli.main(["sweep", cfg, "--set", "physics.nu=a,b", "--out", str(tmp_path)])
+    assert rc == 2
+    assert "physics.nu" in capsys.readouterr().err
