@@ -1,6 +1,7 @@
 """The notebooks run top to bottom (coarse: DX = 0.04 m, t_end = 0.1 s) and draw figures."""
 
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -39,3 +40,20 @@ def test_quickstart_runs(tmp_path, monkeypatch):
     assert images, "the notebook drew no figure"
     text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
     assert "wall_s" in text and "particles" in text
+
+
+def test_calibration_runs(tmp_path, monkeypatch):
+    nb = _run_notebook(NOTEBOOKS / "calibration.ipynb", tmp_path, monkeypatch)
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.output_type == "error"]
+    images = [
+        o
+        for o in outputs
+        if o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
+    ]
+    assert len(images) >= 2, "the notebook drew fewer than two figures"
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    # the twin truth is recovered (the notebook prints the fitted factors)
+    alpha = float(re.search(r"alpha_factor=([0-9.]+)", text).group(1))
+    beta = float(re.search(r"beta_factor=([0-9.]+)", text).group(1))
+    assert abs(alpha - 1.3) < 0.026 and abs(beta - 0.7) < 0.014
