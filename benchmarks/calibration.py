@@ -13,10 +13,11 @@ SECTION (each merged into ``benchmarks/results/calibration.json``):
   (10 velocity samples over 0.05 s) and on the drainage (water level, velocity and
   pressure over 0.1 s, Gauss-Newton);
 * ``memory``: one gradient evaluation (2 parameters) of a 1,000-step rollout of the
-  drainage at d = 3.5 mm (~4,700 SPH particles + ~20,000 porous markers): XLA's compiled
-  memory analysis of reverse mode (checkpoint per chunk of 25 steps, per step, none) and
-  forward mode (``jax.jacfwd``, 2 tangents); wall time of the same functions measured on
-  a ``--timed-steps`` rollout and scaled to 1,000 steps (the run is linear in steps);
+  drainage at d = 3.5 mm (4,464 SPH particles + 21,910 porous markers): XLA's compiled
+  memory analysis of the forward run, forward mode (``jax.jacfwd``, 2 tangents) and
+  reverse mode (checkpoint per chunk of ``--every`` = 10 or 25 steps, per step, none);
+  wall time of the same functions measured on a ``--timed-steps`` rollout and scaled to
+  1,000 steps (the run is linear in steps);
 * ``batch``: 8 variants of (alpha, beta factors) of the drainage (50 steps): one vmap
   batch against 8 runs of one compiled function: max differences and the speed-up.
 """
@@ -215,37 +216,49 @@ def memory(dx: float, timed_steps: int, every: int) -> dict:
         "n_neighbour_points": n_union,
         "parameters": 2,
         "steps": 1000,
-        "every": every,
+        "function": "sum of two probe records (level, velocity) over the run",
         "compiled_memory_1000_steps": {},
         "device": str(jax.devices()[0]),
     }
-    for mode in ("chunk", "step", "none"):
-        model = dj.Model(scene, KEYS, 1000, every, probes, checkpoint=mode)
-        fns = _gradient_fns(model)
-        names = ("reverse", "forward", "value") if mode == "chunk" else ("reverse",)
-        for name in names:
-            t0 = time.perf_counter()
-            compiled = fns[name].lower(theta).compile()
-            rec = _memory(compiled)
-            rec["compile_s"] = time.perf_counter() - t0
-            key = name if name != "reverse" else f"reverse_checkpoint_{mode}"
-            out["compiled_memory_1000_steps"][key] = rec
-            print(key, rec, flush=True)
-    model = dj.Model(scene, KEYS, timed_steps, min(every, timed_steps), probes)
-    fns = _gradient_fns(model)
+    configs = [
+        ("value", "chunk", every),
+        ("forward", "chunk", every),
+        ("reverse", "chunk", every),
+        ("reverse", "chunk", 25),
+        ("reverse", "step", 25),
+        ("reverse", "none", every),
+    ]
+    for name, mode, ev in configs:
+        model = dj.Model(scene, KEYS, 1000, ev, probes, checkpoint=mode)
+        t0 = time.perf_counter()
+        compiled = _gradient_fns(model)[name].lower(theta).compile()
+        rec = _memory(compiled)
+        rec["compile_s"] = time.perf_counter() - t0
+        key = name if name != "reverse" else f"reverse_checkpoint_{mode}_every{ev}"
+        out["compiled_memory_1000_steps"][key] = rec
+        print(key, rec, flush=True)
     timing = {}
-    for name in ("value", "forward", "reverse"):
-        fns[name](theta)  # compile + first run
-        _, t = _timed(fns[name], theta)
-        timing[name] = {
+    for name, mode, ev in [
+        ("value", "chunk", every),
+        ("forward", "chunk", every),
+        ("reverse", "chunk", every),
+        ("reverse", "step", 25),
+    ]:
+        model = dj.Model(scene, KEYS, timed_steps, min(ev, timed_steps), probes, checkpoint=mode)
+        fn = _gradient_fns(model)[name]
+        fn(theta)  # compile + first run
+        _, t = _timed(fn, theta)
+        key = name if name != "reverse" else f"reverse_checkpoint_{mode}_every{ev}"
+        timing[key] = {
             f"wall_s_{timed_steps}_steps": t,
             "wall_s_1000_steps_scaled": t * 1000 / timed_steps,
         }
-        print(name, timing[name], flush=True)
+        print(key, timing[key], flush=True)
     stats = jax.jit(model.outputs)(theta).stats
     dj.check(stats)
     out["timing"] = timing
     out["timed_steps"] = timed_steps
+    out["rebuilds_in_timed_run"] = int(np.sum(stats.rebuilt))
     out["peak_rss_MiB_process"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
 
@@ -287,7 +300,7 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "calibration.json"))
     ap.add_argument("--dx", type=float, default=0.0035, help="memory: particle spacing")
     ap.add_argument("--timed-steps", type=int, default=50, help="memory: steps actually run")
-    ap.add_argument("--every", type=int, default=25, help="memory: steps per checkpoint")
+    ap.add_argument("--every", type=int, default=10, help="memory: steps per checkpoint")
     args = ap.parse_args()
     path = Path(args.out)
     rec = json.loads(path.read_text()) if path.exists() else {}

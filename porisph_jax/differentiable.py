@@ -184,7 +184,7 @@ def _fluid_volumes(particles: Particles, nbrs, boundary, params: Params, facts: 
     mass = particles.mass[:nf]
     if not facts.porous:
         return mass / params.rho
-    nb = nbrs.update(neighbors.union_positions(particles.x, boundary, facts))
+    nb = neighbors.update(nbrs, particles.x, boundary, facts)
     eps = scene_medium(particles.x, nb, boundary, params, facts).eps
     return mass / (eps * params.rho)
 
@@ -260,21 +260,23 @@ def make_rollout(
     probes = tuple(probes)
 
     def chunk(carry, boundary, params):
+        """``every`` steps, then the probes (checkpointed together: the probes' own
+        temporaries, e.g. the porosity of a level gauge, are not stored per record)."""
+
         def body(c, _):
             p, nb = c
             p, nb, stats = step(p, nb, boundary, params)
             return (p, nb), stats
 
-        return lax.scan(body, carry, None, length=every)
+        carry, stats = lax.scan(body, carry, None, length=every)
+        return carry, (measure(probes, carry[0], carry[1], boundary, params, facts), stats)
 
     if checkpoint != "none":
         chunk = jax.checkpoint(chunk)
 
     def rollout(params: Params, particles0: Particles, nbrs0, boundary) -> Rollout:
         def outer(carry, _):
-            carry, stats = chunk(carry, boundary, params)
-            rec = measure(probes, carry[0], carry[1], boundary, params, facts)
-            return carry, (rec, stats)
+            return chunk(carry, boundary, params)
 
         rec0 = measure(probes, particles0, nbrs0, boundary, params, facts)
         (p, nb), (recs, stats) = lax.scan(outer, (particles0, nbrs0), None, length=n_records)
@@ -309,7 +311,8 @@ def update_batch(particles: Particles, nbrs, boundary, facts: SceneFacts):
     "any member moved by half the skin", and inside it each member keeps its list unless
     it needs the rebuild itself, exactly as it would alone.
     """
-    pos = jax.vmap(lambda x: neighbors.union_positions(x, boundary, facts))(particles.x)
+    union = jax.vmap(lambda x: neighbors.union_positions(x, boundary, facts))
+    pos = lax.stop_gradient(union(particles.x))
     need = jnp.any(jax.vmap(lambda nb, q: neighbors.needs_rebuild(nb, q, facts))(nbrs, pos))
     return lax.cond(need, lambda: jax.vmap(lambda nb, q: nb.update(q))(nbrs, pos), lambda: nbrs)
 
@@ -348,7 +351,11 @@ def make_batched_rollout(
         one_step = jax.checkpoint(one_step)
 
     def chunk(carry, boundary, params_b):
-        return lax.scan(lambda c, _: one_step(c, boundary, params_b), carry, None, length=every)
+        (p, nb), stats = lax.scan(
+            lambda c, _: one_step(c, boundary, params_b), carry, None, length=every
+        )
+        nb = update_batch(p, nb, boundary, facts)
+        return (p, nb), (vmeasure(p, nb, params_b, boundary), stats)
 
     if checkpoint != "none":
         chunk = jax.checkpoint(chunk)
@@ -359,10 +366,7 @@ def make_batched_rollout(
         carry = jax.tree_util.tree_map(bcast, (particles0, nbrs0))
 
         def outer(carry, _):
-            carry, stats = chunk(carry, boundary, params_b)
-            p, nb = carry
-            nb = update_batch(p, nb, boundary, facts)
-            return (p, nb), (vmeasure(p, nb, params_b, boundary), stats)
+            return chunk(carry, boundary, params_b)
 
         rec0 = vmeasure(carry[0], carry[1], params_b, boundary)
         (p, nb), (recs, stats) = lax.scan(outer, carry, None, length=n_records)

@@ -95,6 +95,17 @@ def neighbor_fn(facts: SceneFacts, capacity_multiplier: float = 1.3):
     )
 
 
+def update(nbrs, x, boundary: Boundary, facts: SceneFacts):
+    """``nbrs`` updated to the particles at ``x`` (rebuilt if one moved by half the skin).
+
+    The positions go in under ``stop_gradient``: the list's integer indices carry no
+    derivative and its reference positions only feed the rebuild test, so neither mode
+    of differentiation needs to trace the cell-list build (in reverse mode its
+    temporaries would otherwise be stored for every step).
+    """
+    return nbrs.update(jax.lax.stop_gradient(union_positions(x, boundary, facts)))
+
+
 def needs_rebuild(nbrs, positions, facts: SceneFacts) -> Array:
     """True if ``nbrs.update(positions)`` would rebuild: a point moved by more than half
     the skin since the last build (jax-md's test, with the scene's displacement)."""

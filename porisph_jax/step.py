@@ -84,7 +84,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
     def step(particles: Particles, nbrs, boundary: Boundary, params: Params):
         rho, dt = params.rho, params.dt
         if update_neighbors:
-            nbrs_new = nbrs.update(neighbors.union_positions(particles.x, boundary, facts))
+            nbrs_new = neighbors.update(nbrs, particles.x, boundary, facts)
         else:
             nbrs_new = nbrs
         rebuilt = jnp.any(nbrs_new.reference_position != nbrs.reference_position)
