@@ -168,12 +168,34 @@ def pcg(mv, b, x0, inv_diag, rtol, maxiter: int, singular: bool = False):
     return x, (k, rel)
 
 
+def warm_start(x0, b, rhs):
+    """Initial guess for M x = rhs from the guess x0 of M x = b: x0 <b, rhs> / <b, b>.
+
+    ``lax.custom_linear_solve`` uses one solve function for the primal system and for the
+    tangent (forward mode) and cotangent (reverse mode) systems, whose right-hand sides
+    have other scales and directions. For the primal rhs = b the factor is exactly 1 (the
+    solver's warm start from the previous pressure, unchanged bit for bit); a derivative
+    system starts from x0 scaled to its rhs' component along b, so its initial residual
+    is of the size of its own rhs (warm-started from x0 itself, a small tangent needed
+    ~5 times the iterations, ``docs/calibration.md``).
+    """
+    bb = jnp.vdot(b, b)
+    ok = bb > 0.0
+    return x0 * jnp.where(ok, jnp.vdot(b, rhs) / jnp.where(ok, bb, 1.0), 0.0)
+
+
 def solve(system: System, b, x0, rtol, maxiter: int):
-    """Solve M p = b; returns (p, (iterations, relative residual)). Differentiable."""
+    """Solve M p = b; returns (p, (iterations, relative residual)). Differentiable.
+
+    Derivatives are implicit (``lax.custom_linear_solve``: one more solve with M, whose
+    start is :func:`warm_start`); the warm start x0 and the preconditioner carry no
+    derivative (the solution does not depend on them).
+    """
     inv_diag = 1.0 / system.diag
     mv = lambda v: matvec(system, v)  # noqa: E731
 
     def _solve(matvec_fn, rhs):
-        return pcg(matvec_fn, rhs, x0, inv_diag, rtol, maxiter, system.singular)
+        start = warm_start(x0, b, rhs)
+        return pcg(matvec_fn, rhs, start, inv_diag, rtol, maxiter, system.singular)
 
     return lax.custom_linear_solve(mv, b, solve=_solve, symmetric=True, has_aux=True)
