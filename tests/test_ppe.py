@@ -245,3 +245,37 @@ def test_solve_gradient_wrt_operator_matches_finite_difference(tank):
     eps = 1e-5
     fd = float((f(beta + eps) - f(beta - eps)) / (2 * eps))
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
+
+
+def test_warm_start_of_derivative_systems():
+    """The primal system keeps its warm start exactly; another rhs gets it scaled to its
+    component along b (nothing, for an rhs orthogonal to b)."""
+    rng = np.random.default_rng(11)
+    b, x0 = jnp.asarray(rng.standard_normal(50)), jnp.asarray(rng.standard_normal(50))
+    assert np.array_equal(ppe.warm_start(x0, b, b), x0)
+    np.testing.assert_allclose(ppe.warm_start(x0, b, -3.0 * b), -3.0 * x0, rtol=1e-14)
+    other = jnp.asarray(rng.standard_normal(50))
+    ortho = other - jnp.vdot(other, b) / jnp.vdot(b, b) * b
+    np.testing.assert_allclose(ppe.warm_start(x0, b, ortho), 0.0, atol=1e-14)
+    assert np.all(ppe.warm_start(x0, jnp.zeros(50), b) == 0.0)
+
+
+def test_solve_derivative_is_implicit_and_ignores_the_warm_start(tank):
+    """Forward and reverse derivatives of the solve go through custom_linear_solve (one
+    more solve, no unrolled CG), and a warm start (here the exact solution, as the
+    previous pressure nearly is) does not change them."""
+    b = tank.rhs()
+    w = jnp.asarray(np.random.default_rng(12).random(tank.nf))
+    exact = jnp.asarray(np.linalg.solve(tank.matrix, np.asarray(b)))
+
+    def f(scale, x0):
+        p, _ = ppe.solve(tank.system, scale * b, x0, 1e-12, 2000)
+        return jnp.sum(w * p)
+
+    jaxpr = str(jax.make_jaxpr(jax.grad(f))(1.0, exact))
+    assert "linear_solve" in jaxpr
+    cold = float(jax.grad(f)(1.0, jnp.zeros_like(b)))
+    warm = float(jax.grad(f)(1.0, exact))
+    tangent = float(jax.jvp(lambda s: f(s, exact), (1.0,), (1.0,))[1])
+    reference = float(jnp.sum(w * exact))  # d/dscale of w . M^-1 (scale b) at scale 1
+    np.testing.assert_allclose([cold, warm, tangent], reference, rtol=1e-9)
