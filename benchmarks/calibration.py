@@ -18,8 +18,9 @@ SECTION (each merged into ``benchmarks/results/calibration.json``):
   reverse mode (checkpoint per chunk of ``--every`` = 10 or 25 steps, per step, none);
   wall time of the same functions measured on a ``--timed-steps`` rollout and scaled to
   1,000 steps (the run is linear in steps);
-* ``batch``: 8 variants of (alpha, beta factors) of the drainage (50 steps): one vmap
-  batch against 8 runs of one compiled function: max differences and the speed-up.
+* ``batch``: 8 variants of (alpha, beta factors) of the drainage (50 steps) and of the
+  column (100 steps): one vmap batch against 8 runs of one compiled function: max
+  differences and the speed-up.
 """
 
 from __future__ import annotations
@@ -263,9 +264,8 @@ def memory(dx: float, timed_steps: int, every: int) -> dict:
     return out
 
 
-def batch(n_variants=8, n_steps=50) -> dict:
-    scene = drainage_scene(rtol=1e-8)
-    model = dj.Model(scene, KEYS, n_steps, 10, (dj.Probe("velocity"), dj.Probe("level", (0.1,))))
+def _batch(scene, name, n_variants, n_steps, probes) -> dict:
+    model = dj.Model(scene, KEYS, n_steps, 10, probes)
     thetas = np.stack(
         [np.linspace(0.7, 1.4, n_variants), np.linspace(1.3, 0.6, n_variants)], axis=1
     )
@@ -276,7 +276,7 @@ def batch(n_variants=8, n_steps=50) -> dict:
         return max(float(np.max(np.abs(field(a) - field(b)))) for a, b in zip(rb, rs, strict=True))
 
     return {
-        "scene": f"drainage d=0.02 ({scene.facts.n_particles} particles), {n_steps} steps",
+        "scene": f"{name} ({scene.facts.n_particles} particles), {n_steps} steps",
         "variants": n_variants,
         "max_abs_diff": {
             "x": maxdiff(lambda r: r.particles.x),
@@ -290,7 +290,17 @@ def batch(n_variants=8, n_steps=50) -> dict:
         "speedup": wall_s / wall_b,
         "compile_s_batch": comp_b,
         "compile_s_sequential": comp_s,
+    }
+
+
+def batch(n_variants=8) -> dict:
+    probes = (dj.Probe("velocity"), dj.Probe("level", (0.1,)))
+    return {
         "device": str(jax.devices()[0]),
+        "drainage": _batch(drainage_scene(rtol=1e-8), "drainage d=0.02", n_variants, 50, probes),
+        "column": _batch(
+            column_scene(), "forchheimer_column d=0.02", n_variants, 100, (dj.Probe("velocity"),)
+        ),
     }
 
 
