@@ -26,7 +26,7 @@ G = 9.81
 
 
 def column_config(d50=0.0025, dt=5e-4, t_end=0.1):
-    """The periodic Forchheimer column, coarse (d = 20 mm: 100 particles), with a grain
+    """The periodic Forchheimer column, coarse (d = 20 mm: 36 particles at eps0 = 0.4), with a grain
     size where the linear and the quadratic drag are of the same size."""
     cfg = cases.load_case("forchheimer_column")
     return cfg.override(
