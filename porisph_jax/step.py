@@ -31,7 +31,8 @@ def _boundary_zeros(facts: SceneFacts, like, trailing=()):
 def eddy_viscosity(u_int_rows, u_int_all, vol_all, pairs, params: Params, facts: SceneFacts):
     """Smagorinsky nuT = (Cs Delta)^2 S, Delta = 2.4 d (§1, T2.7)."""
     s2 = operators.strain_rate_sq(u_int_rows, u_int_all, vol_all, pairs)
-    s = jnp.sqrt(jnp.where(s2 > 0.0, s2, 0.0))
+    ok = s2 > 0.0
+    s = jnp.where(ok, jnp.sqrt(jnp.where(ok, s2, 1.0)), 0.0)  # finite derivative at 0
     return (params.cs * 2.4 * facts.dx) ** 2 * s
 
 
@@ -71,17 +72,22 @@ def lattice_references(vol_f, facts: SceneFacts):
     )
 
 
-def make_step(facts: SceneFacts, medium_fn=None):
+def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
     """Build the step function for a scene.
 
     ``medium_fn(x, pairs, facts) -> Medium`` replaces the scene's medium (open water, or
     the porous medium of its markers) by a custom model; None uses the scene's.
+    ``update_neighbors`` False: the step uses ``nbrs`` as given (the caller updates it,
+    as the batched rollout of ``differentiable`` does for a whole batch at once).
     """
     nf = facts.n_fluid
 
     def step(particles: Particles, nbrs, boundary: Boundary, params: Params):
         rho, dt = params.rho, params.dt
-        nbrs_new = nbrs.update(neighbors.union_positions(particles.x, boundary, facts))
+        if update_neighbors:
+            nbrs_new = neighbors.update(nbrs, particles.x, boundary, facts)
+        else:
+            nbrs_new = nbrs
         rebuilt = jnp.any(nbrs_new.reference_position != nbrs.reference_position)
         x = particles.x
         pairs = neighbors.fluid_pairs(x, nbrs_new, facts, boundary)
@@ -126,7 +132,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
         accel = params.gravity + visc
         scale = (eps * dt / cr)[:, None]
         if facts.porous:
-            speed_d = jnp.linalg.norm(u_f, axis=-1)
+            speed_d = operators.safe_norm(u_f)
             force = accel - (medium.a + medium.b * speed_d)[:, None] * u_f
             u_star = porosity.implicit_drag_update(u_f, accel, scale[:, 0], medium.a, medium.b)
         else:
@@ -226,7 +232,7 @@ def make_step(facts: SceneFacts, medium_fn=None):
 
         u_new_all = with_walls(u_new)
         div_new = operators.divergence(u_new, u_new_all, vol_all, dpairs)
-        speed = jnp.linalg.norm(u_new, axis=-1) / eps
+        speed = operators.safe_norm(u_new) / eps
         finite = (
             jnp.all(jnp.isfinite(x_new), axis=-1)
             & jnp.all(jnp.isfinite(u_new), axis=-1)
