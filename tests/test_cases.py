@@ -2,8 +2,9 @@
 sets whose answer is known by construction (a filled lattice, a given front)."""
 
 import numpy as np
+import pytest
 
-from porisph_jax.cases import load_case
+from porisph_jax.cases import load_case, reference_root
 from porisph_jax.cases.hydrostatic import surface_height
 from porisph_jax.cases.liu1999 import eta_profile, load_profile
 from porisph_jax.cases.water_clock import crossing, front_height, water_above
@@ -48,6 +49,10 @@ def test_water_above_and_crossing():
 def test_liu1999_eta_of_the_initial_layout_matches_the_measured_t0_profile():
     # the set-up of the case config laid as a lattice: eta equals the measured t = 0
     # profile within the digitisation and a lattice cell (the README's consistency)
+    try:
+        reference_root()
+    except FileNotFoundError:
+        pytest.skip("the measured reference data (shared/reference) are not on this machine")
     cfg = load_case("liu1999")
     x = np.vstack([block(0.0, 0.28, 0.0, 0.24), block(0.28, 0.89, 0.0, 0.02)])
     centres, eta = eta_profile(x, cfg)
