@@ -144,6 +144,19 @@ def implicit_drag_update(u, accel, scale, a, b):
     return (u + scale[:, None] * accel) / (1.0 + scale * (a + b * speed))[:, None]
 
 
+def drag_damping(scale, a, b, speed):
+    """1 + s (a + b |UD^n|), the divisor of the semi-implicit drag (§4), shape (R,).
+
+    [beyond the thesis] With the drag implicit in UD^{n+1}, the corrector is
+    UD^{n+1} = UD* - (s / damping) grad P / rho_w and the PPE's factor Cr / eps becomes
+    Cr damping / eps (per row): the pressure step is damped by the same drag as the
+    predictor. METHOD.md §4 applies the pressure undamped; in fine sand (s a ~ 20) that
+    over-corrects the velocity 20-fold and a wetting front blows up. For coarse rubble
+    damping - 1 is ~1e-2 (porous column: 0.014) and the two agree to that order.
+    """
+    return 1.0 + scale * (a + b * speed)
+
+
 def explicit_drag_update(u, accel, scale, a, b):
     """The thesis' explicit predictor UD* = UD + s (f - a UD - b UD |UD|) (T2.34).
 

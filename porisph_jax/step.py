@@ -135,9 +135,13 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             speed_d = operators.safe_norm(u_f)
             force = accel - (medium.a + medium.b * speed_d)[:, None] * u_f
             u_star = porosity.implicit_drag_update(u_f, accel, scale[:, 0], medium.a, medium.b)
+            # the pressure step sees the same implicit drag (porosity.drag_damping)
+            damping = porosity.drag_damping(scale[:, 0], medium.a, medium.b, speed_d)
+            scale_p, cr_p = scale / damping[:, None], cr * damping
         else:
             force = accel
             u_star = u_f + scale * accel
+            scale_p, cr_p = scale, cr
 
         # Free surface (§7): Dirichlet rows.
         ksum_ref, moment = lattice_references(vol_f, facts)
@@ -168,7 +172,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             relax = interior & ~near_surface
         else:
             relax = jnp.ones((nf,), bool)
-        src = ppe.source(div_star, ksum, cr, eps, rho, params.alpha_r, dt, ksum_ref, relax)
+        src = ppe.source(div_star, ksum, cr_p, eps, rho, params.alpha_r, dt, ksum_ref, relax)
         if facts.has_walls:
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
@@ -221,7 +225,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             grad_p = jnp.where(
                 surface[:, None], free_surface.mirrored_gradient(grad_s, geometry), grad_p
             )
-        u_new = u_star - scale * grad_p / rho
+        u_new = u_star - scale_p * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
         if facts.n_wall > 0:
             x_new, u_new, wall_held = bc.hold_at_walls(
