@@ -146,6 +146,13 @@ class DomainSection:
     max: Vector
 
 
+def _box_or_polygon(spec) -> geometry.Box | geometry.Polygon:
+    """A spec's ``shape = "box"`` (min, max) or ``"polygon"`` (vertices) geometry."""
+    if spec.shape == "box":
+        return geometry.Box(spec.min, spec.max)
+    return geometry.Polygon(spec.vertices)
+
+
 @dataclass(frozen=True)
 class FluidSpec:
     """One ``[[fluid]]`` object: a box [min, max] or a 2D polygon; initial velocity [m/s]."""
@@ -158,9 +165,7 @@ class FluidSpec:
 
     def geometry(self) -> geometry.Box | geometry.Polygon:
         """The shape as a :mod:`porisph_jax.geometry` object."""
-        if self.shape == "box":
-            return geometry.Box(self.min, self.max)
-        return geometry.Polygon(self.vertices)
+        return _box_or_polygon(self)
 
 
 @dataclass(frozen=True)
@@ -184,9 +189,7 @@ class WallSpec:
         """The solid as a :mod:`porisph_jax.geometry` object."""
         if self.shape == "tank":
             return geometry.Tank(self.min, self.max, lid=self.lid)
-        if self.shape == "box":
-            return geometry.Box(self.min, self.max)
-        return geometry.Polygon(self.vertices)
+        return _box_or_polygon(self)
 
 
 @dataclass(frozen=True)
@@ -210,9 +213,7 @@ class PorousSpec:
 
     def geometry(self) -> geometry.Box | geometry.Polygon:
         """The region as a :mod:`porisph_jax.geometry` object."""
-        if self.shape == "box":
-            return geometry.Box(self.min, self.max)
-        return geometry.Polygon(self.vertices)
+        return _box_or_polygon(self)
 
 
 @dataclass(frozen=True)

@@ -53,10 +53,15 @@ class System:
     singular: bool = field(default=False, metadata=dict(static=True))
 
 
+def pair_coefficients(vol_rows, vol_all, pairs):
+    """c_ij = -2 V_i V_j F_ij >= 0 of every pair, shape (R, K) (module docstring)."""
+    return -2.0 * vol_rows[:, None] * operators.gather(vol_all, pairs) * pairs.f
+
+
 def build_system(vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singular=False):
     """Assemble c_ij and d_i (see module docstring). ``is_fluid_nbr``: (R, K) bool."""
     n_rows = vol_rows.shape[0]
-    c = -2.0 * vol_rows[:, None] * operators.gather(vol_all, pairs) * pairs.f
+    c = pair_coefficients(vol_rows, vol_all, pairs)
     c_fluid = jnp.where(is_fluid_nbr, c, 0.0)
     c_wall = jnp.where(is_fluid_nbr, 0.0, c)
     diag = jnp.sum(c_fluid, axis=1) + beta_n * jnp.sum(c_wall, axis=1)
@@ -77,9 +82,9 @@ def build_system(vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singu
 def dirichlet_rhs(vol_rows, vol_all, pairs, interior, is_fluid_nbr, p_dirichlet):
     """sum_{j Dirichlet} c_ij P_j of the interior rows (0 on Dirichlet rows), shape (R,):
     the known part of the coupling to free-surface rows that hold P_j != 0, moved to the
-    right-hand side (same c_ij = -2 V_i V_j F_ij as ``build_system``)."""
+    right-hand side (``pair_coefficients``, as in ``build_system``)."""
     n_rows = vol_rows.shape[0]
-    c = -2.0 * vol_rows[:, None] * operators.gather(vol_all, pairs) * pairs.f
+    c = pair_coefficients(vol_rows, vol_all, pairs)
     j = jnp.where(is_fluid_nbr, pairs.j, n_rows)
     dirichlet = jnp.concatenate([~interior, jnp.zeros((1,), bool)])[j]
     p_j = jnp.concatenate([p_dirichlet, jnp.zeros((1,), p_dirichlet.dtype)])[j]

@@ -21,15 +21,21 @@ from porisph_jax.cases import record, simulate_case
 from porisph_jax.scene import build_scene
 
 
+def column_extremes(x: np.ndarray, dx: float, highest: bool = True) -> np.ndarray:
+    """The highest (or lowest) particle's z in each occupied column of width d in every
+    horizontal direction, one value per column [m]."""
+    horiz = np.floor(x[:, :-1] / dx).astype(int)
+    keys = np.unique(horiz, axis=0, return_inverse=True)[1].reshape(-1)
+    out = np.full(keys.max() + 1, -np.inf if highest else np.inf)
+    (np.maximum if highest else np.minimum).at(out, keys, x[:, -1])
+    return out
+
+
 def surface_height(x: np.ndarray, dx: float) -> float:
     """Water surface height [m]: the mean over horizontal bins of width d of the highest
     particle's z, plus d/2 (a particle stands for a cell of height d: a block filled on
     the lattice from z0 to z1 has its top particles at z1 - d/2)."""
-    horiz = np.floor(x[:, :-1] / dx).astype(int)
-    keys = np.unique(horiz, axis=0, return_inverse=True)[1].reshape(-1)
-    top = np.full(keys.max() + 1, -np.inf)
-    np.maximum.at(top, keys, x[:, -1])
-    return float(np.mean(top)) + 0.5 * dx
+    return float(np.mean(column_extremes(x, dx))) + 0.5 * dx
 
 
 def run(cfg, dx=None, progress=True) -> dict:

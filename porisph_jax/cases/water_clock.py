@@ -21,7 +21,7 @@ import numpy as np
 
 from porisph_jax import job
 from porisph_jax.cases import record, simulate_case
-from porisph_jax.cases.hydrostatic import surface_height
+from porisph_jax.cases.hydrostatic import column_extremes, surface_height
 from porisph_jax.scene import build_scene
 
 
@@ -31,12 +31,9 @@ def front_height(x: np.ndarray, dx: float, below: float) -> float:
     wet = x[:, -1] < below
     if not wet.any():
         return float("inf")
-    cols = np.floor(x[wet, 0] / dx).astype(int)
-    keys, inverse = np.unique(cols, return_inverse=True)
-    low = np.full(len(keys), np.inf)
-    np.minimum.at(low, inverse, x[wet, -1])
+    low = column_extremes(x[wet], dx, highest=False)
     width = int(np.ceil((x[:, 0].max() - x[:, 0].min()) / dx))
-    low = np.concatenate([low, np.full(max(width - len(keys), 0), below)])
+    low = np.concatenate([low, np.full(max(width - len(low), 0), below)])
     return float(np.median(low))
 
 
