@@ -173,7 +173,46 @@ def thin_wall_length(cfg: SceneConfig) -> list[str]:
     return warnings
 
 
-CONFIG_CHECKS = (inside_domain, box_thickness, tank_width, thin_wall_length)
+def basins_open_water(cfg: SceneConfig) -> list[str]:
+    """Every ``[[basin]]`` strip is open water inside a tank: no porous material and no
+    solid box or polygon reaches into it (its level is its volume per width, full depth),
+    and basins do not overlap; at least two basins, so that water can be moved."""
+    solids = [(f"wall[{k}]", w) for k, w in enumerate(cfg.wall) if w.shape != "tank"]
+    others = [(f"porous[{k}]", p) for k, p in enumerate(cfg.porous)] + solids
+    tanks = [w for w in cfg.wall if w.shape == "tank"]
+    if cfg.basin and len(cfg.basin) < 2:
+        raise ConfigError(
+            cfg.source,
+            "basin",
+            "one [[basin]] is not allowed: level control moves water between basins; "
+            "give two or more (or none)",
+        )
+    for i, b in enumerate(cfg.basin):
+        where = f"basin[{i}]"
+        if not any(t.min[0] - _TOL <= b.x_min and b.x_max <= t.max[0] + _TOL for t in tanks):
+            raise ConfigError(
+                cfg.source,
+                f"{where}.x_max",
+                f"the strip [{b.x_min:g}, {b.x_max:g}] m is not allowed: a basin must lie "
+                "inside a tank's x range",
+            )
+        for name, spec in others:
+            lo, hi, _ = _bounds(spec)
+            if lo[0] < b.x_max - _TOL and b.x_min + _TOL < hi[0]:
+                raise ConfigError(
+                    cfg.source,
+                    f"{where}.x_max",
+                    f"the strip [{b.x_min:g}, {b.x_max:g}] m is not allowed: it reaches "
+                    f"{name} (x from {lo[0]:g} to {hi[0]:g} m); a basin is open water, full "
+                    "depth: move it beyond the object",
+                )
+        for j, other in enumerate(cfg.basin[:i]):
+            if other.x_min < b.x_max and b.x_min < other.x_max:
+                raise ConfigError(cfg.source, f"{where}.x_min", f"the strip overlaps basin[{j}]")
+    return []
+
+
+CONFIG_CHECKS = (inside_domain, box_thickness, tank_width, thin_wall_length, basins_open_water)
 
 
 # --------------------------------------------------------------------------- particle checks

@@ -24,13 +24,21 @@ from pathlib import Path
 
 from porisph_jax.config import ConfigError, load_config
 
-DEFAULT_SCENE = "dam_break"
+DEFAULT_CONFIG = "caisson_case1.toml"  # the main job: Case 1 of the caisson breakwater
+
+
+def default_config() -> Path:
+    """The bundled default scene (``configs/`` of the repository, in the package as
+    ``porisph_jax/configs``)."""
+    from importlib import resources
+
+    return Path(str(resources.files("porisph_jax").joinpath("configs", DEFAULT_CONFIG)))
 
 
 def _run(args) -> int:
-    from porisph_jax import cases, job, simulate
+    from porisph_jax import job, simulate
 
-    path = Path(args.config) if args.config else cases.config_path(DEFAULT_SCENE)
+    path = Path(args.config) if args.config else default_config()
     cfg = job.with_resolution(load_config(path), args.dx, args.t_end)
     if args.checkpoint_frames is not None:
         cfg = cfg.replace(checkpoint_frames=args.checkpoint_frames)

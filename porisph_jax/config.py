@@ -25,6 +25,13 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
     [[thin_wall]] zero-thickness wall (METHOD.md §8): 2D start, end [m] (a segment);
                   3D origin [m] (a corner), edge1, edge2 [m] (two orthogonal edges of a
                   rectangle); condition = "no-slip" | "slip"
+    [[basin]]     a level-controlled basin (2D): x_min, x_max [m] (an open-water strip of
+                  the channel, full depth), level [m] (its still-water level), name
+                  (:mod:`porisph_jax.basins`: filled to the level, held there by moving
+                  particles between basins between chunks)
+    [piping]      the piping check (METHOD.md §9, 2D): datum [m] (of the piezometric head),
+                  gauges = [[x, z], ...] [m], exit_min, exit_max [m] (the exit-zone box),
+                  average_from [s] (the steady window: average_from <= t <= t_end)
     [validation]  free-form table, kept as a dict
 
 Consistency checked here: dt <= t_end and output_every >= dt. The geometry (fluid in
@@ -242,6 +249,34 @@ class ThinWallSpec:
 
 
 @dataclass(frozen=True)
+class BasinSpec:
+    """One ``[[basin]]``: the open-water strip x_min <= x < x_max [m] (2D, full depth)
+    whose still-water level [m] is held (``porisph_jax.basins``); name: a label."""
+
+    x_min: float
+    x_max: float
+    level: float
+    name: str = "basin"
+
+    @property
+    def width(self) -> float:
+        return self.x_max - self.x_min
+
+
+@dataclass(frozen=True)
+class PipingSection:
+    """``[piping]`` (METHOD.md §9): datum of the piezometric head [m]; gauges (G, 2)
+    points [m]; exit_min, exit_max: the exit-zone box [m]; average_from: start of the
+    steady averaging window [s] (it ends at t_end)."""
+
+    datum: float
+    gauges: tuple[tuple[float, float], ...] = ()
+    exit_min: Vector | None = None
+    exit_max: Vector | None = None
+    average_from: float = 0.0
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     """A validated scene description. ``source`` names where it came from (messages)."""
 
@@ -253,6 +288,8 @@ class SceneConfig:
     porous: tuple[PorousSpec, ...] = ()
     domain: DomainSection | None = None
     thin_wall: tuple[ThinWallSpec, ...] = ()
+    basin: tuple[BasinSpec, ...] = ()
+    piping: PipingSection | None = None
     validation: dict = field(default_factory=dict)
     source: str = field(default="<dict>", compare=False)
 
@@ -280,6 +317,10 @@ class SceneConfig:
             out["porous"] = [_porous_dict(p) for p in self.porous]
         if self.thin_wall:
             out["thin_wall"] = [_spec_dict(t, _THIN_KEYS[self.scene.dim]) for t in self.thin_wall]
+        if self.basin:
+            out["basin"] = [dataclasses.asdict(b) for b in self.basin]
+        if self.piping is not None:
+            out["piping"] = _piping_dict(self.piping)
         if self.validation:
             out["validation"] = copy.deepcopy(self.validation)
         return out
@@ -310,6 +351,8 @@ class SceneConfig:
             "wall",
             "porous",
             "thin_wall",
+            "basin",
+            "piping",
             "validation",
         }
         direct = {k: v for k, v in kwargs.items() if k in sections}
@@ -343,6 +386,14 @@ def _spec_dict(spec, keys: tuple[str, ...]) -> dict:
         elif isinstance(v, tuple):
             v = list(v)
         out[k] = v
+    return out
+
+
+def _piping_dict(piping: PipingSection) -> dict:
+    out = {"datum": piping.datum, "average_from": piping.average_from}
+    out["gauges"] = [list(g) for g in piping.gauges]
+    if piping.exit_min is not None:
+        out["exit_min"], out["exit_max"] = list(piping.exit_min), list(piping.exit_max)
     return out
 
 
@@ -666,6 +717,8 @@ _TOP_LEVEL = (
     "wall",
     "porous",
     "thin_wall",
+    "basin",
+    "piping",
     "validation",
 )
 _THIN_KEYS = {2: ("start", "end", "condition"), 3: ("origin", "edge1", "edge2", "condition")}
@@ -841,6 +894,91 @@ def _thin_wall(chk: _Checker, table: Any, path: str, dim: int) -> ThinWallSpec:
     return ThinWallSpec(**values)
 
 
+_BASIN_KEYS: dict[str, _Key] = {
+    "name": _Key("str", "the basin name (a label)"),
+    "x_min": _Key("float", "the basin's lower x bound [m]"),
+    "x_max": _Key("float", "the basin's upper x bound [m]"),
+    "level": _Key("float", "the basin's still-water level [m]", lo=0.0, lo_open=True),
+}
+_PIPING_KEYS: dict[str, _Key] = {
+    "datum": _Key("float", "the datum of the piezometric head [m]"),
+    "exit_min": _Key("vector", "the lower corner of the exit zone [m]"),
+    "exit_max": _Key("vector", "the upper corner of the exit zone [m]"),
+    "average_from": _Key("float", "the start of the steady averaging window [s]", lo=0.0),
+}
+
+
+def _basin(chk: _Checker, table: Any, path: str, dim: int) -> BasinSpec:
+    """One ``[[basin]]`` table (2D only), x_min < x_max."""
+    table = chk.table(path, table)
+    if dim != 2:
+        raise chk.fail(path, "a [[basin]] is allowed with dim = 2 only (level control in 2D)")
+    chk.unknown_keys(path, table, list(_BASIN_KEYS))
+    what = "a basin needs x_min, x_max and level"
+    values = {
+        k: _required(chk, table, path, k, _BASIN_KEYS[k], dim, what)
+        for k in ("x_min", "x_max", "level")
+    }
+    values["name"] = chk.value(f"{path}.name", table.get("name", path), _BASIN_KEYS["name"])
+    if not values["x_min"] < values["x_max"]:
+        raise chk.fail(
+            f"{path}.x_max",
+            f"{values['x_max']!r} is not allowed: the basin's upper x bound [m] must be > "
+            f"x_min = {values['x_min']!r}",
+        )
+    return BasinSpec(**values)
+
+
+def _points(chk: _Checker, value: Any, path: str) -> tuple[tuple[float, float], ...]:
+    """A list of [x, z] points [m] (the gauges)."""
+    if not isinstance(value, (list, tuple)):
+        raise chk.fail(
+            path,
+            f"{_fmt(value)} is not allowed: the gauges must be a list of [x, z] points "
+            f"[m], got {type(value).__name__}",
+        )
+    pt = _Key("vector", "a gauge point [x, z] [m]")
+    return tuple(chk.vector(f"{path}[{i}]", v, pt, 2) for i, v in enumerate(value))
+
+
+def _piping(chk: _Checker, raw: Any, dim: int, t_end: float) -> PipingSection:
+    """The ``[piping]`` table (2D only): datum required; the exit box both corners or none."""
+    table = chk.table("piping", raw)
+    if dim != 2:
+        raise chk.fail("piping", "[piping] is allowed with dim = 2 only")
+    chk.unknown_keys("piping", table, [*_PIPING_KEYS, "gauges"])
+    datum = _required(chk, table, "piping", "datum", _PIPING_KEYS["datum"], dim, "[piping]")
+    values: dict[str, Any] = {"datum": datum}
+    if "gauges" in table:
+        values["gauges"] = _points(chk, table["gauges"], "piping.gauges")
+    if ("exit_min" in table) != ("exit_max" in table):
+        raise chk.fail(
+            "piping.exit_max" if "exit_min" in table else "piping.exit_min",
+            "missing: the exit zone needs both exit_min and exit_max (the box corners) [m]",
+        )
+    if "exit_min" in table:
+        lo, hi = _corners(
+            chk,
+            {"min": table["exit_min"], "max": table["exit_max"]},
+            "piping.exit",
+            dim,
+            "the exit zone",
+        )
+        values["exit_min"], values["exit_max"] = lo, hi
+    if "average_from" in table:
+        start = chk.value(
+            "piping.average_from", table["average_from"], _PIPING_KEYS["average_from"]
+        )
+        if start >= t_end:
+            raise chk.fail(
+                "piping.average_from",
+                f"{start!r} is not allowed: the steady window starts [s] before t_end = "
+                f"{t_end!r} [s]; lower it or raise scene.t_end",
+            )
+        values["average_from"] = start
+    return PipingSection(**values)
+
+
 def _objects(chk: _Checker, raw: dict, name: str) -> list:
     items = raw.get(name, [])
     if isinstance(items, dict):  # [fluid] written instead of [[fluid]]: accept one table
@@ -939,6 +1077,11 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
                 "numerics.periodic = true (a periodic box has no walls)",
             )
 
+    basin = tuple(
+        _basin(chk, t, f"basin[{i}]", dim) for i, t in enumerate(_objects(chk, raw, "basin"))
+    )
+    piping = _piping(chk, raw["piping"], dim, scene.t_end) if "piping" in raw else None
+
     validation = {}
     if "validation" in raw:
         validation = copy.deepcopy(chk.table("validation", raw["validation"]))
@@ -952,6 +1095,8 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         porous=porous,
         domain=domain,
         thin_wall=thin_wall,
+        basin=basin,
+        piping=piping,
         validation=validation,
         source=source,
     )
@@ -981,6 +1126,8 @@ __all__ = [
     "WallSpec",
     "PorousSpec",
     "ThinWallSpec",
+    "BasinSpec",
+    "PipingSection",
     "parse_config",
     "load_config",
 ]

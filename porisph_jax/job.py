@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import checkpoint, io, neighbors, simulate, timestep
+from porisph_jax import basins, checkpoint, gauges, io, neighbors, simulate, timestep
 from porisph_jax.config import SceneConfig
 from porisph_jax.scene import build_scene
 
@@ -246,6 +246,12 @@ def run_config(
         if per_checkpoint and int(carry.particles.step) % per_checkpoint == 0:
             save(carry)
 
+    control = basins.Controller(cfg.basin, cfg.scene.dx, scene.facts.n_fluid, cfg.physics.rho)
+    recorder = None
+    if cfg.piping is not None:
+        pp = cfg.piping
+        recorder = gauges.Recorder(scene, pp.gauges, pp.datum, pp.average_from)
+        observers = (recorder, *observers)
     try:
         result = simulate.run(
             scene,
@@ -256,6 +262,7 @@ def run_config(
             start=start,
             checkpoint=periodic,
             dt_control=timestep.dt_control(cfg) if cfg.numerics.adaptive_dt else None,
+            adjust=control if cfg.basin else None,
         )
     except simulate.SimulationError as err:
         if err.carry is None:
@@ -307,5 +314,31 @@ def run_config(
         "solver": stats_summary(result, scene),
         "machine": machine(),
     }
+    if cfg.basin:
+        summary["basins"] = basin_summary(cfg, control)
+    if recorder is not None:
+        from porisph_jax import assessment  # matplotlib and the steady solver: only here
+
+        summary["piping"] = assessment.assess(cfg, scene, recorder, out_dir)
     io.write_summary(out_dir, summary)
     return summary
+
+
+def basin_summary(cfg: SceneConfig, control: basins.Controller) -> dict:
+    """Levels of the basins: targets, the last value, and over the steady window
+    (``piping.average_from`` to the end; the whole run without [piping]) the mean and the
+    largest deviation from the target; particles moved."""
+    start = cfg.piping.average_from if cfg.piping is not None else 0.0
+    t = np.array([h[0] for h in control.history])
+    lv = np.array([h[2] for h in control.history]).reshape(len(t), len(cfg.basin))
+    keep = t >= start - 1e-9
+    out = {"moved_total": int(sum(h[1] for h in control.history)), "window_from": start}
+    for k, b in enumerate(cfg.basin):
+        window = lv[keep, k] if keep.any() else lv[-1:, k]
+        out[b.name] = {
+            "target": b.level,
+            "last": float(lv[-1, k]),
+            "window_mean": float(window.mean()),
+            "window_max_deviation": float(np.max(np.abs(window - b.level))),
+        }
+    return out

@@ -68,8 +68,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from porisph_jax import basins, checks, geometry, kernels, neighbors, timestep
 from porisph_jax import boundary as bc
-from porisph_jax import checks, geometry, kernels, neighbors, timestep
 from porisph_jax.config import ConfigError, FluidSpec, SceneConfig
 from porisph_jax.state import (
     Boundary,
@@ -563,6 +563,16 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
         vel.append(np.broadcast_to(np.array(spec.velocity, float), pts.shape))
     x_fluid = np.concatenate(kept) + (dom_lo if periodic else 0.0)
     u_fluid = np.concatenate(vel)
+    water_fluid = np.concatenate(water)
+    if cfg.basin:  # whole rows: top up (or cut) each basin to its level
+        x_fluid, u_fluid, water_fluid, filled = basins.fill_to_levels(
+            x_fluid, u_fluid, water_fluid, cfg.basin, d
+        )
+        messages.extend(
+            f"basin {b.name!r} filled to its level {b.level:g} m: {n:+d} particles"
+            for b, n in zip(cfg.basin, filled, strict=True)
+            if n
+        )
     if periodic and not cfg.porous:
         full = int(np.prod(np.rint(cells)))
         if len(x_fluid) != full:
@@ -608,7 +618,7 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
         normal=np.concatenate([nw, nt]),
         dist=np.concatenate([dw, dt_]),
         slip=np.concatenate([sw, st]),
-        water=np.concatenate([np.concatenate(water), np.full(len(xw) + len(xt), d**dim)]),
+        water=np.concatenate([water_fluid, np.full(len(xw) + len(xt), d**dim)]),
         porous_x=px,
         porous_material=pmat,
         porous_wall=pwall,

@@ -192,6 +192,7 @@ def run(
     start: Carry | Particles | None = None,
     checkpoint=None,
     dt_control=None,
+    adjust=None,
 ) -> RunResult:
     """Advance ``scene`` to ``t_end`` [s]; returns a ``RunResult``.
 
@@ -213,6 +214,9 @@ def run(
     neighbour buffer that keeps overflowing after ``MAX_REALLOCATIONS`` reallocations.
     With ``dt_control``, a chunk whose CFL number exceeds the limit is first redone from
     its start at a smaller step (up to ``MAX_CFL_RETRIES`` times in a row).
+    ``adjust``: ``adjust(particles) -> particles``, applied to the state after every
+    accepted chunk, before the observers and the checkpoint (the level control of
+    :mod:`porisph_jax.basins`); it must be a deterministic function of the state.
     """
     facts, params, boundary = scene.facts, scene.params, scene.boundary
     if isinstance(start, Carry):
@@ -317,6 +321,8 @@ def run(
         chunk_times.append(elapsed)
         cfl_retries = 0
         particles, nbrs = new_p, new_nb
+        if adjust is not None:
+            particles = adjust(particles)
         done += n
         if dt_control is not None:
             dt = float(dt_control(stats, dt))

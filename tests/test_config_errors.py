@@ -237,6 +237,36 @@ PARSE_ERRORS = [
         "thin_wall",
         ["not allowed with numerics.periodic = true", "remove them"],
     ),
+    (
+        "basin-x-reversed",
+        _with(("basin", [{"x_min": 0.3, "x_max": 0.1, "level": 0.2}])),
+        "basin[0].x_max",
+        ["0.1 is not allowed", "must be > x_min = 0.3"],
+    ),
+    (
+        "basin-level-missing",
+        _with(("basin", [{"x_min": 0.0, "x_max": 0.1}])),
+        "basin[0].level",
+        ["missing key 'level'", "still-water level [m]"],
+    ),
+    (
+        "piping-window-after-end",
+        _with(("piping", {"datum": 0.1, "average_from": 2.0})),
+        "piping.average_from",
+        ["2.0 is not allowed", "before t_end = 1.0"],
+    ),
+    (
+        "piping-exit-half",
+        _with(("piping", {"datum": 0.1, "exit_min": [0.0, 0.0]})),
+        "piping.exit_max",
+        ["missing", "both exit_min and exit_max"],
+    ),
+    (
+        "piping-gauge-3-components",
+        _with(("piping", {"datum": 0.1, "gauges": [[0.1, 0.1, 0.1]]})),
+        "piping.gauges[0]",
+        ["must have 2 components", "gauge point"],
+    ),
 ]
 
 SCENE_ERRORS = [
@@ -359,6 +389,27 @@ SCENE_ERRORS = [
         _with(("physics.nu", 0.5)),
         "scene.dt",
         ["0.0005 is not allowed", "<= 0.000144", "viscous bound", "0.125 hk^2 / nu"],
+    ),
+    (
+        "one-basin",
+        _with(("basin", [{"x_min": 0.4, "x_max": 0.6, "level": 0.1}])),
+        "basin",
+        ["one [[basin]] is not allowed", "give two or more"],
+    ),
+    (
+        "basin-over-porous",
+        _with(
+            ("porous", [_box((0.0, 0.0), (0.2, 0.1), eps0=0.4, d50=0.01)]),
+            (
+                "basin",
+                [
+                    {"x_min": 0.0, "x_max": 0.1, "level": 0.2},
+                    {"x_min": 0.4, "x_max": 0.6, "level": 0.2},
+                ],
+            ),
+        ),
+        "basin[0].x_max",
+        ["reaches porous[0]", "open water, full depth"],
     ),
 ]
 

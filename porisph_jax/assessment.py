@@ -1,0 +1,243 @@
+"""The piping assessment of a run (issue 5, METHOD.md §9): SPH against the steady solver.
+
+For a scene with a ``[piping]`` table, after the run (``job.run_config``):
+
+* the gauge heads of SPH (``gauges.Recorder``), time-averaged over the steady window,
+  and of the steady Darcy-Forchheimer solver (``seepage``) on the same section
+  (:func:`section_from_config`), their differences (RMS, max);
+* the hydraulic gradient on the porous markers (time-averaged), its magnitude, upward
+  component, the critical gradient i_c = (Gs - 1) / (1 + e) of each marker's material
+  and the safety factor; the exit zone summarised (mean and max |i|, where |i| > i_c)
+  by both solvers, and the verdict;
+* files: ``gauges.csv`` (the SPH gauge series), ``markers.h5`` (the averaged marker
+  fields), and the figures ``piping_head.png``, ``piping_gradient.png`` (|i| with the
+  markers above i_c in red, as the thesis' Fig. 5.10) and ``piping_velocity.png``.
+
+The steady solver's grid spacing is min(d / 2, 5 mm) (``steady_spacing``).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from porisph_jax import io, piping, seepage
+from porisph_jax.config import SceneConfig
+from porisph_jax.geometry import Box
+
+STEADY_H_MAX = 0.005  # [m] the coarsest steady grid the assessment uses
+
+
+def steady_spacing(cfg: SceneConfig) -> float:
+    """Grid spacing of the steady solver for a run at d: min(d / 2, 5 mm)."""
+    return min(0.5 * cfg.scene.dx, STEADY_H_MAX)
+
+
+def basin_levels(cfg: SceneConfig) -> tuple[tuple[float, float, float], ...]:
+    """(x_min, x_max, level) of the open water by x, for the steady solver: each basin's
+    level holds from the middle of the solids between it and its neighbour basin (the
+    caisson) or, without a solid between them, from the midpoint of the two basins."""
+    order = sorted(cfg.basin, key=lambda b: b.x_min)
+    if not order:
+        raise ValueError(f"{cfg.source}: the piping assessment needs [[basin]] levels")
+    cuts = []
+    for left, right in zip(order[:-1], order[1:], strict=True):
+        mids = [
+            0.5 * (w.min[0] + w.max[0])
+            for w in cfg.wall
+            if w.shape == "box" and left.x_max <= w.min[0] and w.max[0] <= right.x_min
+        ]
+        cuts.append(float(np.mean(mids)) if mids else 0.5 * (left.x_max + right.x_min))
+    bounds = [-math.inf, *cuts, math.inf]
+    return tuple((bounds[k], bounds[k + 1], b.level) for k, b in enumerate(order))
+
+
+def section_from_config(cfg: SceneConfig) -> seepage.Section:
+    """The steady solver's section of a 2D scene: its one porous polygon (the mound), its
+    solid boxes (the caisson), its thin walls (the sheet piles) and its basins' levels."""
+    if len(cfg.porous) != 1 or cfg.porous[0].shape != "polygon":
+        raise ValueError(
+            f"{cfg.source}: porous: the steady solver takes one porous polygon (the mound), "
+            f"the scene has {len(cfg.porous)} material(s)"
+        )
+    m = cfg.porous[0]
+    return seepage.Section(
+        mound=m.vertices,
+        eps0=m.eps0,
+        d50=m.d50,
+        gs=m.gs,
+        alpha=m.alpha,
+        alpha_factor=m.alpha_factor,
+        beta=m.beta,
+        beta_factor=m.beta_factor,
+        solids=tuple((w.min, w.max) for w in cfg.wall if w.shape == "box"),
+        sheet_piles=tuple((t.start, t.end) for t in cfg.thin_wall),
+        levels=basin_levels(cfg),
+        nu=cfg.physics.nu,
+        g=float(np.linalg.norm(cfg.physics.gravity)),
+    )
+
+
+def exit_zone(cfg: SceneConfig) -> Box | None:
+    pp = cfg.piping
+    return None if pp.exit_min is None else Box(pp.exit_min, pp.exit_max)
+
+
+def marker_criticals(cfg: SceneConfig, scene) -> np.ndarray:
+    """(Np,) the critical gradient of each porous marker's material (§9)."""
+    ic = np.array([float(piping.critical_gradient(m.gs, m.eps0)) for m in cfg.porous])
+    return ic[np.asarray(scene.boundary.porous.material)]
+
+
+def gauge_comparison(sph: np.ndarray, steady: np.ndarray) -> dict:
+    """RMS and max |SPH - steady| of the gauge heads [m]."""
+    diff = np.asarray(sph) - np.asarray(steady)
+    return {"rms": float(np.sqrt(np.mean(diff**2))), "max": float(np.max(np.abs(diff)))}
+
+
+def _zone_summary(points, i_vec, zone, i_c: float):
+    return piping.exit_zone_summary(points, i_vec, zone, i_c).verdict()
+
+
+def assess(cfg: SceneConfig, scene, recorder, out_dir: str | Path) -> dict:
+    """The assessment dict of a finished run (module doc); writes its files to out_dir."""
+    out_dir = Path(out_dir)
+    pp = cfg.piping
+    t, series = recorder.series()
+    sph_gauges = recorder.window_gauges()
+    _write_series(out_dir / "gauges.csv", t, series, pp.gauges)
+    porous = np.asarray(scene.boundary.porous.wall) == 0.0  # not the wall markers
+    fields = {k: v[porous] for k, v in recorder.mean().items()}
+    px = np.asarray(scene.boundary.porous.x, float)[porous]
+    grad = fields["gradient"]
+    i_c = marker_criticals(cfg, scene)[porous]
+    mag = np.asarray(piping.gradient_magnitude(grad))
+    _write_markers(out_dir / "markers.h5", px, fields, i_c, recorder.samples)
+
+    section = section_from_config(cfg)
+    h = steady_spacing(cfg)
+    steady = seepage.solve(section, h)
+    steady_gauges = np.asarray(steady.head_at(np.asarray(pp.gauges))) - pp.datum
+    out = {
+        "window": [pp.average_from, float(t[-1])],
+        "samples": recorder.samples,
+        "datum": pp.datum,
+        "gauges": {
+            "points": [list(g) for g in pp.gauges],
+            "sph": sph_gauges.tolist(),
+            "steady": steady_gauges.tolist(),
+            **gauge_comparison(sph_gauges, steady_gauges),
+        },
+        "steady": {
+            "h": h,
+            "picard_iterations": steady.picard_iterations,
+            "converged": steady.converged,
+        },
+        "i_c": float(np.min(i_c)),
+        "markers_above_i_c": int(np.sum(mag > i_c)),
+    }
+    zone = exit_zone(cfg)
+    if zone is not None:
+        sph_zone = _zone_summary(px, grad, zone, float(np.min(i_c)))
+        steady_zone = steady.exit_zone(zone).verdict()
+        out["exit_zone"] = {
+            "box": [list(pp.exit_min), list(pp.exit_max)],
+            "sph": sph_zone,
+            "steady": steady_zone,
+            "mean_abs_ratio": sph_zone["mean_abs"] / steady_zone["mean_abs"],
+        }
+        out["verdict"] = _verdict(sph_zone, steady_zone)
+    _figures(out_dir, cfg, px, fields, mag, i_c, steady)
+    return out
+
+
+def _verdict(sph: dict, steady: dict) -> dict:
+    """Piping where |i| > i_c in the exit zone, by either solver (their words)."""
+    words = {}
+    for name, zone in (("sph", sph), ("steady", steady)):
+        if zone["piping"]:
+            words[name] = (
+                f"piping: |i| > i_c = {zone['i_c']:.3g} at {zone['n_exceed']} point(s) of "
+                f"the exit zone (max |i| {zone['max_abs']:.3g} at {zone['argmax']})"
+            )
+        else:
+            words[name] = (
+                f"no piping: max |i| {zone['max_abs']:.3g} < i_c = {zone['i_c']:.3g} "
+                f"(safety factor {zone['min_safety_factor']:.3g})"
+            )
+    return {"piping": bool(sph["piping"] or steady["piping"]), **words}
+
+
+def _write_series(path: Path, t, series, points) -> None:
+    head = "t," + ",".join(f"g{k}({x:g};{z:g})" for k, (x, z) in enumerate(points))
+    rows = [head] + [
+        f"{ti:.6g}," + ",".join(f"{v:.6g}" for v in row) for ti, row in zip(t, series, strict=True)
+    ]
+    io.atomic_write_text(path, "\n".join(rows) + "\n")
+
+
+def _write_markers(path: Path, px, fields: dict, i_c, samples: int) -> None:
+    import h5py
+
+    def write(tmp):
+        with h5py.File(tmp, "w") as f:
+            f["x"] = px
+            for key, value in fields.items():
+                f[key] = np.asarray(value)
+            f["i_c"] = i_c
+            f.attrs["samples"] = samples
+
+    io.atomic_write(path, write)
+
+
+def _figures(out_dir: Path, cfg, px, fields, mag, i_c, steady) -> None:
+    """The head, |i| (red above i_c) and velocity maps of SPH, with the steady heads."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    datum = cfg.piping.datum
+    size = 2.0 * cfg.scene.dx / cfg.numerics.marker_refine
+
+    def save(fig, name):
+        io.atomic_write(out_dir / name, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+        plt.close(fig)
+
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    sc = axes[0].scatter(px[:, 0], px[:, 1], c=fields["head"], s=size * 400, cmap="viridis")
+    fig.colorbar(sc, ax=axes[0], label="piezometric head [m]")
+    axes[0].set_title(f"SPH, time-averaged (datum z = {datum:g} m)")
+    g = steady.grid
+    im = axes[1].pcolormesh(g.x, g.z, steady.head - datum, cmap="viridis", shading="nearest")
+    fig.colorbar(im, ax=axes[1], label="piezometric head [m]")
+    axes[1].set_title(f"steady Darcy-Forchheimer solver (h = {g.h * 1e3:g} mm)")
+    for ax in axes:
+        ax.set_aspect("equal")
+        ax.set_ylabel("z [m]")
+    axes[1].set_xlabel("x [m]")
+    save(fig, "piping_head.png")
+
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    ok = mag <= i_c
+    sc = ax.scatter(px[ok, 0], px[ok, 1], c=mag[ok], s=size * 400, cmap="Greys", vmin=0.0)
+    ax.scatter(px[~ok, 0], px[~ok, 1], c="red", s=size * 400, label="|i| > i_c")
+    fig.colorbar(sc, ax=ax, label="|i| [-]")
+    ax.set_title(f"hydraulic gradient |i| (red: above i_c = {float(np.min(i_c)):.3g})")
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right")
+    save(fig, "piping_gradient.png")
+
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    u = fields["velocity"]
+    speed = np.linalg.norm(u, axis=1)
+    every = max(1, len(px) // 1500)
+    q = ax.quiver(
+        px[::every, 0], px[::every, 1], u[::every, 0], u[::every, 1], speed[::every], cmap="plasma"
+    )
+    fig.colorbar(q, ax=ax, label="Darcy velocity [m/s]")
+    ax.set_title("Darcy velocity in the mound, time-averaged (SPH)")
+    ax.set_aspect("equal")
+    save(fig, "piping_velocity.png")

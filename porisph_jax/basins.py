@@ -1,0 +1,229 @@
+"""Level-controlled basins (issue 5): still-water levels held with a fixed particle count.
+
+A ``[[basin]]`` is an open-water strip ``x_min <= x < x_max`` of a 2D channel, full
+depth (no porous material, no solid in it), with a still-water level. Seepage through a
+mound drains the high basin and fills the low one; as in the thesis, what flows out is
+recycled: between two scan chunks (never inside jit) particles are moved from the top of
+every basin above its level to the top of every basin below it.
+
+* The level of a basin is its water volume per unit width, ``sum_j m_j / rho_w / W``
+  over the fluid particles in the strip (eq. B1): continuous, one particle moves it by
+  d^2 / W, while the height of the top particle jumps by d.
+* The initial fill (``fill_to_levels``, at scene generation): the lattice holds whole
+  rows, so particles are added on top of (or taken from) the top row of each basin's
+  water body until its volume matches the level to within half a particle (without it
+  a 20 mm lattice would start the sea at 0.56 m for 0.565 m).
+* The transfer (``transfer``): the particles that equalise the basins' level errors
+  (``plan``), rounded down, so nothing moves while they agree within one particle. The
+  highest particles of the basin with the largest error leave; each arrives one
+  spacing above the lowest surface column of the basin with the smallest, at rest,
+  pressure 0. Particles of open water all have the mass
+  rho_w d^D (inside a material too: rho_w eps0 (d / eps0^(1/D))^D), so a move keeps the
+  mass of every particle.
+
+[beyond the thesis] The thesis moves the outflow of the harbour boundary back to the sea
+side; it does not say how the levels are measured. The moves are deterministic functions
+of the state, so a restart from a checkpoint repeats them bit for bit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from porisph_jax.config import BasinSpec
+
+
+@dataclass(frozen=True)
+class Transfer:
+    """One between-chunk move: ``moved`` particles; ``levels`` (B,) after it [m]."""
+
+    moved: int
+    levels: tuple[float, ...]
+
+
+def in_basin(x: np.ndarray, basin: BasinSpec) -> np.ndarray:
+    """(n,) True for fluid positions in the basin's strip x_min <= x < x_max."""
+    return (x[:, 0] >= basin.x_min) & (x[:, 0] < basin.x_max)
+
+
+def level(x: np.ndarray, water: np.ndarray, basin: BasinSpec) -> float:
+    """The basin's level: its water volume per unit width (eq. B1) [m]."""
+    return float(np.sum(water[in_basin(x, basin)]) / basin.width)
+
+
+def levels(x: np.ndarray, water: np.ndarray, basins) -> tuple[float, ...]:
+    """The levels of all basins [m]."""
+    return tuple(level(x, water, b) for b in basins)
+
+
+def excess(x: np.ndarray, water: np.ndarray, basin: BasinSpec, cell: float) -> float:
+    """Water above the basin's level, in particles of volume ``cell`` (negative: missing)."""
+    return (level(x, water, basin) - basin.level) * basin.width / cell
+
+
+def surface_slots(x: np.ndarray, basin: BasinSpec, d: float, n: int) -> np.ndarray:
+    """(n, 2) positions one spacing above the lowest surface columns of the basin.
+
+    The columns are the cells of width d across the strip; each slot is used once and a
+    column's top is raised by d when it takes one, so n may exceed the column count.
+    """
+    m = max(1, int(np.floor(basin.width / d)))
+    xc = basin.x_min + (np.arange(m) + 0.5) * basin.width / m
+    inside = x[in_basin(x, basin)]
+    col = np.clip(((inside[:, 0] - basin.x_min) / basin.width * m).astype(int), 0, m - 1)
+    top = np.full(m, -np.inf)
+    np.maximum.at(top, col, inside[:, 1])
+    top = np.where(np.isfinite(top), top, -0.5 * d)  # an empty column: from the floor
+    slots = np.zeros((n, 2))
+    for k in range(n):
+        c = int(np.argmin(top))
+        top[c] += d
+        slots[k] = (xc[c], top[c])
+    return slots
+
+
+def highest(x: np.ndarray, basin: BasinSpec, n: int) -> np.ndarray:
+    """Indices of the n highest fluid particles in the basin (its surface)."""
+    idx = np.flatnonzero(in_basin(x, basin))
+    if n > idx.size:
+        raise ValueError(f"basin {basin.name!r} holds {idx.size} particles, cannot give {n}")
+    return idx[np.argsort(-x[idx, 1], kind="stable")[:n]]
+
+
+def surface_row(x: np.ndarray, basin: BasinSpec, d: float) -> np.ndarray:
+    """Indices of the fluid particles in the top lattice row of the basin's water body:
+    at the height of the basin's highest particle, in the run of columns that reaches
+    the basin without a gap (the water over a mound slope beside the basin included)."""
+    top = np.max(x[in_basin(x, basin), 1])
+    row = np.flatnonzero(np.abs(x[:, 1] - top) < 0.25 * d)
+    order = np.argsort(x[row, 0])
+    xs = x[row[order], 0]
+    gaps = np.flatnonzero(np.diff(xs) > 1.5 * d)
+    start = np.concatenate([[0], gaps + 1])
+    stop = np.concatenate([gaps + 1, [len(xs)]])
+    centre = 0.5 * (basin.x_min + basin.x_max)
+    for a, b in zip(start, stop, strict=True):
+        if xs[a] - d <= centre <= xs[b - 1] + d:
+            return row[order[a:b]]
+    return row[order]
+
+
+def fill_to_levels(x: np.ndarray, u: np.ndarray, water: np.ndarray, basins, d: float):
+    """The initial fill: the water body of each basin brought to its level (module doc).
+
+    The lattice puts the surface at a whole number of rows, h_lattice = top + d / 2; the
+    missing (or surplus) depth level - h_lattice is added as particles one spacing above
+    the top row, spread evenly over that row's columns (or taken evenly from it), so
+    that the volume of the water body, not only of the strip, matches the level (the
+    levels are then held by exchanges alone). Returns ``(x, u, water, changes)``;
+    changes: particles added (+) or removed (-) per basin.
+    """
+    changes = []
+    for basin in basins:
+        row = surface_row(x, basin, d)
+        top = float(x[row[0], 1])
+        n = int(np.rint((basin.level - (top + 0.5 * d)) * len(row) / d))
+        pick = row[np.argsort(x[row, 0])]
+        pick = pick[np.linspace(0, len(pick) - 1, abs(n)).round().astype(int)] if n else pick[:0]
+        if n > 0:
+            new = np.column_stack([x[pick, 0], np.full(n, top + d)])
+            x = np.concatenate([x, new])
+            u = np.concatenate([u, np.zeros_like(new)])
+            water = np.concatenate([water, np.full(n, d * d)])
+        elif n < 0:
+            keep = np.ones(len(x), bool)
+            keep[pick] = False
+            x, u, water = x[keep], u[keep], water[keep]
+        changes.append(n)
+    return x, u, water, tuple(changes)
+
+
+def plan(x: np.ndarray, water: np.ndarray, basins, cell: float) -> list[tuple[int, int, int]]:
+    """Moves ``(source basin, target basin, count)`` that equalise the level errors.
+
+    delta_k = level_k - target_k; moving n particles from s to t changes delta_s by
+    -n c / W_s and delta_t by +n c / W_t, so n = (delta_s - delta_t) / (c / W_s + c / W_t)
+    equalises them (rounded down: nothing moves within one particle). Pairs are taken
+    from the largest error to the smallest. With the initial volume right
+    (:func:`fill_to_levels`) the common error is zero: both levels are held.
+    """
+    delta = [level(x, water, b) - b.level for b in basins]
+    moves = []
+    for _ in range(len(basins)):
+        src, dst = int(np.argmax(delta)), int(np.argmin(delta))
+        unit_s, unit_t = cell / basins[src].width, cell / basins[dst].width
+        n = int(np.floor((delta[src] - delta[dst]) / (unit_s + unit_t)))
+        if n < 1:
+            break
+        moves.append((src, dst, n))
+        delta[src] -= n * unit_s
+        delta[dst] += n * unit_t
+    return moves
+
+
+def transfer(x, u, p, water, basins, d: float):
+    """Move particles from basins above their level to those below (numpy, between chunks).
+
+    x, u: (N_fluid, 2); p, water: (N_fluid,) (water: m / rho_w). Returns
+    ``(x, u, p, Transfer)`` (new arrays; the inputs are not modified).
+    """
+    x, u, p = np.array(x), np.array(u), np.array(p)
+    cell = d * d
+    moved = 0
+    for src, dst, n in plan(x, water, basins, cell):
+        idx = highest(x, basins[src], n)
+        x[idx] = surface_slots(x, basins[dst], d, n)
+        u[idx] = 0.0
+        p[idx] = 0.0
+        moved += n
+    return x, u, p, Transfer(moved, levels(x, water, basins))
+
+
+class Controller:
+    """The between-chunk hook of a scene with basins: ``controller(particles) ->
+    particles`` applies :func:`transfer` to the fluid rows; ``history`` keeps
+    ``(t, moved, levels)`` per chunk (the level time series of the run)."""
+
+    def __init__(self, basins, d: float, n_fluid: int, rho: float):
+        self.basins, self.d, self.n_fluid, self.rho = tuple(basins), d, n_fluid, rho
+        self.history: list[tuple[float, int, tuple[float, ...]]] = []
+
+    def __call__(self, particles):
+        import jax.numpy as jnp
+
+        nf = self.n_fluid
+        water = np.asarray(particles.mass)[:nf] / self.rho
+        x, u, p, done = transfer(
+            np.asarray(particles.x)[:nf],
+            np.asarray(particles.u)[:nf],
+            np.asarray(particles.p)[:nf],
+            water,
+            self.basins,
+            self.d,
+        )
+        self.history.append((float(particles.t), done.moved, done.levels))
+        if not done.moved:
+            return particles
+
+        def put(full, rows):
+            return full.at[:nf].set(jnp.asarray(rows, full.dtype))
+
+        return particles.set(x=put(particles.x, x), u=put(particles.u, u), p=put(particles.p, p))
+
+
+__all__ = [
+    "Controller",
+    "Transfer",
+    "in_basin",
+    "level",
+    "levels",
+    "excess",
+    "surface_slots",
+    "highest",
+    "surface_row",
+    "fill_to_levels",
+    "plan",
+    "transfer",
+]

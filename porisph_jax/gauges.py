@@ -1,0 +1,156 @@
+"""SPH probes of the piping check (METHOD.md §9): gauges, and fields on the porous markers.
+
+* Piezometric head of a particle, ``Piezo = P / (rho_w |g|) + z - z_datum`` (T5.1).
+* Gauges (fixed points): the Shepard mean of the head of the fluid particles in the
+  support (eq. G1, ``sum_j V_j Piezo_j W_gj / sum_j V_j W_gj``), the segment from the gauge
+  to a particle crossing no thin wall (§8: a sheet pile separates two heads). The head,
+  not the pressure, is interpolated: it is nearly uniform, so a one-sided support (a
+  gauge near the caisson base) does not bias it by rho g times the offset.
+* On the porous markers (fixed points filling the material, §2): the hydraulic gradient
+  ``i_i = grad Piezo_i`` of every fluid particle by the renormalised difference form
+  (``operators.gradient_renormalised``; wall and thin-wall particles take part with the
+  pressure their virtual markers gave them), Shepard-interpolated to the markers (T5.4),
+  and likewise the head and the Darcy velocity. Markers see fluid only, through thin
+  walls too (the marker sums of §2 ignore them), so a marker within a support of a sheet
+  pile mixes the two sides.
+* :class:`Recorder`: an observer of ``simulate.run`` that records the gauge heads after
+  every chunk and averages the marker fields over the steady window ``t >=
+  average_from`` (each chunk end one sample).
+
+The probes keep their own neighbour list (updated, not rebuilt, from chunk to chunk):
+the observers see the particles only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from porisph_jax import kernels, neighbors, operators
+from porisph_jax.state import Scene
+from porisph_jax.step import scene_medium
+
+
+def piezometric_head(p, z, rho: float, g: float, datum: float):
+    """Piezo = P / (rho_w |g|) + z - z_datum [m] (T5.1)."""
+    return p / (rho * g) + z - datum
+
+
+def gauge_heads(points, x_f, head_f, vol_f, h: float, dim: int, walls=None):
+    """(G,) Shepard mean of the fluid heads at the gauge points (eq. G1); NaN for a
+    gauge with no fluid in its support. ``walls``: thin walls a pair may not cross."""
+    rel = points[:, None, :] - x_f[None, :, :]
+    r = jnp.sqrt(jnp.sum(rel**2, axis=-1))
+    w = kernels.w(r, h, dim) * (r < kernels.SUPPORT * h)
+    if walls is not None:
+        cross = neighbors.crossings(points[:, None, :], x_f[None, :, :], walls)
+        w = jnp.where(jnp.any(cross, axis=-1), 0.0, w)
+    weight = w * vol_f[None, :]
+    total = jnp.sum(weight, axis=1)
+    return jnp.where(total > 0.0, weight @ head_f / jnp.where(total > 0.0, total, 1.0), jnp.nan)
+
+
+def make_probe(scene: Scene, points, datum: float):
+    """``probe(particles, nbrs) -> dict`` of jnp arrays: ``gauges`` (G,) heads [m];
+    ``head`` (Np,), ``gradient`` (Np, 2) and ``velocity`` (Np, 2) on the porous markers.
+    """
+    facts, boundary, params = scene.facts, scene.boundary, scene.params
+    nf = facts.n_fluid
+    rho = float(params.rho)
+    g = float(jnp.linalg.norm(params.gravity))
+    pts = jnp.asarray(np.asarray(points, float).reshape(-1, facts.dim), scene.particles.x.dtype)
+    walls = boundary.thin if facts.thin else None
+
+    @jax.jit
+    def probe(particles, nbrs):
+        x = particles.x
+        eps = scene_medium(x, nbrs, boundary, params, facts).eps
+        vol_f = particles.mass[:nf] / (eps * rho)
+        vol_all = jnp.concatenate([vol_f, particles.mass[nf:] / rho])
+        head_all = piezometric_head(particles.p, x[:, -1], rho, g, datum)
+        pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
+        grad = operators.gradient_renormalised(head_all[:nf], head_all, vol_all, pairs)
+        out = {"gauges": gauge_heads(pts, x[:nf], head_all[:nf], vol_f, facts.h, facts.dim, walls)}
+        if facts.porous:
+            ppairs = neighbors.porous_pairs(x, boundary, nbrs, facts)
+            n_other = x.shape[0] - nf  # marker rows see fluid only: zeros for the rest
+            vol_pad = jnp.concatenate([vol_f, jnp.zeros((n_other,), x.dtype)])
+
+            def to_markers(values):
+                rest = jnp.zeros((n_other,) + values.shape[1:], values.dtype)
+                return operators.shepard(jnp.concatenate([values, rest]), vol_pad, ppairs)
+
+            out["head"] = to_markers(head_all[:nf])
+            out["gradient"] = to_markers(grad)
+            out["velocity"] = to_markers(particles.u[:nf])
+        return out
+
+    return probe
+
+
+@dataclass
+class Recorder:
+    """Observer ``recorder(particles, stats)`` for ``simulate.run`` (module doc).
+
+    times, gauges: the gauge series (one row per chunk end); sums / samples: the marker
+    fields summed over the steady window (``mean()`` gives the averages).
+    """
+
+    scene: Scene
+    points: tuple
+    datum: float
+    average_from: float
+    times: list = field(default_factory=list)
+    gauges: list = field(default_factory=list)
+    sums: dict = field(default_factory=dict)
+    samples: int = 0
+
+    def __post_init__(self):
+        facts = self.scene.facts
+        self._probe = make_probe(self.scene, self.points, self.datum)
+        self._nfn = neighbors.neighbor_fn(facts, 1.5)
+        self._nbrs = None
+
+    def _neighbours(self, particles):
+        x = neighbors.union_positions(particles.x, self.scene.boundary, self.scene.facts)
+        if self._nbrs is not None:
+            self._nbrs = self._nbrs.update(x)
+        if self._nbrs is None or bool(neighbors.overflowed(self._nbrs)):
+            self._nbrs = self._nfn.allocate(x)
+        return self._nbrs
+
+    def __call__(self, particles, stats=None):
+        out = self._probe(particles, self._neighbours(particles))
+        t = float(particles.t)
+        self.times.append(t)
+        self.gauges.append(np.asarray(out["gauges"]))
+        if t >= self.average_from - 1e-9 and "head" in out:
+            for key in ("head", "gradient", "velocity"):
+                value = np.asarray(out[key])
+                self.sums[key] = self.sums.get(key, 0.0) + value
+            self.samples += 1
+
+    def series(self) -> tuple[np.ndarray, np.ndarray]:
+        """(T,) times [s] and (T, G) gauge heads [m]."""
+        return np.asarray(self.times), np.asarray(self.gauges)
+
+    def window_gauges(self) -> np.ndarray:
+        """(G,) the gauge heads averaged over the steady window [m]."""
+        t, heads = self.series()
+        keep = t >= self.average_from - 1e-9
+        if not keep.any():
+            raise ValueError(
+                f"no gauge sample at t >= average_from = {self.average_from:g} s: the run "
+                f"ended at t = {t.max() if t.size else 0.0:g} s"
+            )
+        return heads[keep].mean(axis=0)
+
+    def mean(self) -> dict:
+        """The marker fields averaged over the steady window (``head``, ``gradient``,
+        ``velocity``)."""
+        if not self.samples:
+            raise ValueError(f"no sample of the marker fields at t >= {self.average_from:g} s")
+        return {k: v / self.samples for k, v in self.sums.items()}

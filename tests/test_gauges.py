@@ -1,0 +1,90 @@
+"""SPH probes of the piping check (porisph_jax.gauges): exact for linear head fields."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from porisph_jax import gauges, neighbors
+from porisph_jax.config import parse_config
+from porisph_jax.scene import build_scene
+from porisph_jax.state import ThinWalls
+
+RHO, G = 1000.0, 9.81
+
+
+def test_piezometric_head_of_hydrostatic_pressure_is_the_level():
+    z = np.linspace(0.0, 0.3, 7)
+    p = RHO * G * (0.3 - z)
+    assert np.allclose(gauges.piezometric_head(p, z, RHO, G, 0.1), 0.2)
+
+
+def _lattice(n=20, d=0.01):
+    xs = (np.arange(n) + 0.5) * d
+    return np.stack(np.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2), d
+
+
+def test_gauge_heads_interpolate_a_linear_head_inside_a_lattice():
+    x, d = _lattice()
+    head = 0.3 + 0.05 * x[:, 0] - 0.02 * x[:, 1]
+    pts = np.array([[0.1, 0.1], [0.105, 0.1], [0.1, 0.095]])  # nodes and cell faces
+    vol = np.full(len(x), d * d)
+    got = gauges.gauge_heads(
+        jnp.asarray(pts), jnp.asarray(x), jnp.asarray(head), jnp.asarray(vol), 1.2 * d, 2
+    )
+    want = 0.3 + 0.05 * pts[:, 0] - 0.02 * pts[:, 1]
+    assert np.allclose(np.asarray(got), want, atol=1e-12)
+
+
+def test_gauge_heads_do_not_see_through_a_thin_wall():
+    x, d = _lattice()
+    head = np.where(x[:, 0] < 0.1, 0.5, 0.2)  # a sheet pile at x = 0.1 separates two heads
+    walls = ThinWalls(
+        origin=jnp.asarray([[0.1, 0.0]]),
+        edges=jnp.asarray([[[0.0, 0.2]]]),
+        normal=jnp.asarray([[1.0, 0.0]]),
+        owner=jnp.zeros(1, jnp.int32),
+    )
+    pts = jnp.asarray([[0.095, 0.1], [0.105, 0.1]])
+    vol = jnp.full(len(x), d * d)
+    got = gauges.gauge_heads(pts, jnp.asarray(x), jnp.asarray(head), vol, 1.2 * d, 2, walls)
+    assert np.allclose(np.asarray(got), [0.5, 0.2], atol=1e-12)
+    blind = gauges.gauge_heads(pts, jnp.asarray(x), jnp.asarray(head), vol, 1.2 * d, 2)
+    assert not np.allclose(np.asarray(blind), [0.5, 0.2], atol=1e-3)  # the wall matters
+
+
+PORE = {
+    "scene": {"name": "pore", "dx": 0.02, "dt": 5e-4, "t_end": 1.0, "dtype": "float64"},
+    "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.3]}],
+    "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.4], "condition": "slip"}],
+    "porous": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.16], "eps0": 0.5, "d50": 0.01}],
+}
+
+
+def test_marker_gradient_and_head_are_exact_for_a_linear_head():
+    """Every particle (fluid and wall) given P = rho g (phi - z): the renormalised
+    gradient is exact for linear phi, and the Shepard mean of a constant vector is that
+    vector, so every marker with fluid in its support gets grad phi to round-off."""
+    jax.config.update("jax_enable_x64", True)
+    scene = build_scene(parse_config(PORE))
+    x = np.asarray(scene.particles.x)
+    slope = np.array([0.07, -0.03])
+    phi = 0.4 + x @ slope
+    part = scene.particles.set(p=jnp.asarray(RHO * G * (phi - x[:, 1])))
+    probe = gauges.make_probe(scene, [[0.2, 0.1]], datum=0.1)
+    facts = scene.facts
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(part.x, scene.boundary, facts)
+    )
+    out = jax.tree_util.tree_map(np.asarray, probe(part, nbrs))
+    porous = np.asarray(scene.boundary.porous.wall) == 0.0  # not the wall markers
+    seen = porous & (np.abs(out["head"]) > 0)  # markers with fluid in their support
+    assert seen.sum() > 0.99 * porous.sum()
+    assert np.allclose(out["gradient"][seen], slope, atol=1e-9)
+    px = np.asarray(scene.boundary.porous.x)[seen]
+    # the Shepard mean of a linear head at a marker: exact up to the offset of the
+    # fluid centroid (O(d) near walls and at the material's top)
+    assert np.abs(out["head"][seen] - (px @ slope + 0.3)).max() < 0.05 * 0.02
+    # a gauge between lattice points: the same centroid offset, at most |grad phi| d / 2
+    bound = np.linalg.norm(slope) * 0.01
+    assert out["gauges"][0] == pytest.approx(0.3 + np.array([0.2, 0.1]) @ slope, abs=bound)
