@@ -569,7 +569,12 @@ class SeepageResult:
 
     def exit_zone(self, zone, i_c: float | None = None) -> piping.ExitZoneSummary:
         """The gradient over the active cells whose centre lies in ``zone`` (a Box or a
-        Polygon), with the critical gradient i_c (default: the mound's, §9)."""
+        Polygon), with the critical gradient i_c (default: the mound's, §9).
+
+        Where an impermeable face meets the wet surface (the caisson's harbour heel) the
+        gradient is singular (integrable): the mean |i| converges with h, the max grows
+        (caisson section: 0.55, 1.16, 1.85, 2.90 at h = 20, 10, 5, 2.5 mm).
+        """
         act = self.active
         pts = self.grid.centres()[act]
         i_c = self.section.critical_gradient() if i_c is None else i_c
@@ -657,6 +662,9 @@ def caisson_section(sheet_piles: bool = False) -> Section:
     from x = -0.10 to 0.285, slopes 1:1.5 to the floor; caisson 0 <= x <= 0.185,
     0.43 <= z <= 0.625; water 0.565 (sea, x < 0) and 0.465 (harbour, x > 0.185).
     ``sheet_piles`` (Case 2): thin piles at x = 0.010 and 0.175 from z = 0.23 to 0.43.
+    Every line of it is a grid face at h = 5 and 2.5 mm; at 10 and 20 mm some fall on
+    cell centres (x = 0.185, 0.175 at 10 mm; z = 0.43, x = 0.010 at 20 mm, where that
+    pile closes the face x = 0), so the geometry is off by h/2 there.
     """
     piles = (((0.010, 0.23), (0.010, 0.43)), ((0.175, 0.23), (0.175, 0.43)))
     return Section(
