@@ -664,7 +664,7 @@ def caisson_section(sheet_piles: bool = False) -> Section:
     ``sheet_piles`` (Case 2): thin piles at x = 0.010 and 0.175 from z = 0.23 to 0.43.
     Every line of it is a grid face at h = 5 and 2.5 mm; at 10 and 20 mm some fall on
     cell centres (x = 0.185, 0.175 at 10 mm; z = 0.43, x = 0.010 at 20 mm, where that
-    pile closes the face x = 0), so the geometry is off by h/2 there.
+    pile closes the face x = 0) or between faces: the geometry moves by up to h/2.
     """
     piles = (((0.010, 0.23), (0.010, 0.43)), ((0.175, 0.23), (0.175, 0.43)))
     return Section(
