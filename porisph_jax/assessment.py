@@ -154,20 +154,23 @@ def assess(cfg: SceneConfig, scene, recorder, out_dir: str | Path) -> dict:
 
 
 def _verdict(sph: dict, steady: dict) -> dict:
-    """Piping where |i| > i_c in the exit zone, by either solver (their words)."""
+    """Piping when the exit zone's mean |i| exceeds i_c, by either solver (their words).
+
+    [beyond the thesis] The mean, not the max: the gradient is singular where the
+    caisson's impermeable base meets the wet crest (the steady max grows like
+    h^-0.65 as its grid is refined, ``seepage``), so a max over the zone says more about
+    the grid than about the mound. Where single points exceed i_c is reported too.
+    """
     words = {}
     for name, zone in (("sph", sph), ("steady", steady)):
-        if zone["piping"]:
-            words[name] = (
-                f"piping: |i| > i_c = {zone['i_c']:.3g} at {zone['n_exceed']} point(s) of "
-                f"the exit zone (max |i| {zone['max_abs']:.3g} at {zone['argmax']})"
-            )
-        else:
-            words[name] = (
-                f"no piping: max |i| {zone['max_abs']:.3g} < i_c = {zone['i_c']:.3g} "
-                f"(safety factor {zone['min_safety_factor']:.3g})"
-            )
-    return {"piping": bool(sph["piping"] or steady["piping"]), **words}
+        state = "piping" if zone["mean_abs"] > zone["i_c"] else "no piping"
+        words[name] = (
+            f"{state}: exit-zone mean |i| {zone['mean_abs']:.3g} vs i_c = {zone['i_c']:.3g} "
+            f"(max {zone['max_abs']:.3g} at {[round(c, 4) for c in zone['argmax']]}; "
+            f"{zone['n_exceed']} of {zone['n_points']} points above i_c)"
+        )
+    piping_flags = [z["mean_abs"] > z["i_c"] for z in (sph, steady)]
+    return {"piping": bool(any(piping_flags)), "criterion": "exit-zone mean |i| > i_c", **words}
 
 
 def _write_series(path: Path, t, series, points) -> None:
@@ -194,19 +197,16 @@ def _write_markers(path: Path, px, fields: dict, i_c, samples: int) -> None:
 
 def _figures(out_dir: Path, cfg, px, fields, mag, i_c, steady) -> None:
     """The head, |i| (red above i_c) and velocity maps of SPH, with the steady heads."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: the caller's backend is left alone
 
     datum = cfg.piping.datum
     size = 2.0 * cfg.scene.dx / cfg.numerics.marker_refine
 
     def save(fig, name):
         io.atomic_write(out_dir / name, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
-        plt.close(fig)
 
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    fig = Figure(figsize=(10, 6))
+    axes = fig.subplots(2, 1, sharex=True)
     sc = axes[0].scatter(px[:, 0], px[:, 1], c=fields["head"], s=size * 400, cmap="viridis")
     fig.colorbar(sc, ax=axes[0], label="piezometric head [m]")
     axes[0].set_title(f"SPH, time-averaged (datum z = {datum:g} m)")
@@ -220,7 +220,8 @@ def _figures(out_dir: Path, cfg, px, fields, mag, i_c, steady) -> None:
     axes[1].set_xlabel("x [m]")
     save(fig, "piping_head.png")
 
-    fig, ax = plt.subplots(figsize=(10, 3.5))
+    fig = Figure(figsize=(10, 3.5))
+    ax = fig.subplots()
     ok = mag <= i_c
     sc = ax.scatter(px[ok, 0], px[ok, 1], c=mag[ok], s=size * 400, cmap="Greys", vmin=0.0)
     ax.scatter(px[~ok, 0], px[~ok, 1], c="red", s=size * 400, label="|i| > i_c")
@@ -230,7 +231,8 @@ def _figures(out_dir: Path, cfg, px, fields, mag, i_c, steady) -> None:
     ax.legend(loc="upper right")
     save(fig, "piping_gradient.png")
 
-    fig, ax = plt.subplots(figsize=(10, 3.5))
+    fig = Figure(figsize=(10, 3.5))
+    ax = fig.subplots()
     u = fields["velocity"]
     speed = np.linalg.norm(u, axis=1)
     every = max(1, len(px) // 1500)

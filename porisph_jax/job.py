@@ -38,6 +38,17 @@ def with_resolution(
         changes["dt"] = cfg.scene.dt * float(dx) / cfg.scene.dx
     if t_end is not None:
         changes["t_end"] = float(t_end)
+        pp = cfg.piping
+        if pp is not None and pp.average_from >= float(t_end):
+            warnings.warn(
+                f"{cfg.source}: t_end = {float(t_end):g} s ends before the steady window "
+                f"(piping.average_from = {pp.average_from:g} s): the gauges and gradients "
+                f"are averaged over the second half of the run instead",
+                stacklevel=2,
+            )
+            cfg = cfg.override(
+                {"scene.t_end": float(t_end), "piping.average_from": 0.5 * float(t_end)}
+            )
     return cfg.replace(**changes) if changes else cfg
 
 

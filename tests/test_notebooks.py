@@ -57,3 +57,21 @@ def test_calibration_runs(tmp_path, monkeypatch):
     alpha = float(re.search(r"alpha_factor=([0-9.]+)", text).group(1))
     beta = float(re.search(r"beta_factor=([0-9.]+)", text).group(1))
     assert abs(alpha - 1.3) < 0.026 and abs(beta - 0.7) < 0.014
+
+
+def test_caisson_piping_runs(tmp_path, monkeypatch):
+    monkeypatch.setenv("PORISPH_NB_CAISSON_DX", "0.02")
+    nb = _run_notebook(NOTEBOOKS / "caisson_piping.ipynb", tmp_path, monkeypatch)
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.output_type == "error"]
+    images = [
+        o
+        for o in outputs
+        if o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
+    ]
+    assert len(images) >= 3, "the notebook drew fewer than three figures"
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    # the steady solver's sheet-pile effect (the thesis: a large reduction)
+    ratio = float(re.search(r"Case 2 / Case 1 exit-zone mean \|i\| = ([0-9.]+)", text).group(1))
+    assert ratio < 0.3
+    assert (tmp_path / "runs" / "notebook_caisson" / "case2" / "summary.json").exists()

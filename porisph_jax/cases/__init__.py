@@ -29,13 +29,17 @@ CASES = {
     "thin_wall_gap": "porisph_jax.cases.thin_wall",
     "thin_wall_3d": "porisph_jax.cases.thin_wall",
     "sheet_pile_column": "porisph_jax.cases.porous_column",
+    "caisson": "porisph_jax.cases.caisson",
 }
+CONFIGS = {"caisson": "caisson_case1.toml"}  # cases whose config is a user config (configs/)
 
 
 def config_path(name: str) -> Path:
     """Path of a bundled case config."""
     if name not in CASES:
         raise KeyError(f"unknown validation case '{name}'; known cases: {', '.join(CASES)}")
+    if name in CONFIGS:
+        return Path(str(resources.files("porisph_jax").joinpath("configs", CONFIGS[name])))
     return Path(str(resources.files(__package__).joinpath(f"{name}.toml")))
 
 
