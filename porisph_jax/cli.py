@@ -1,4 +1,4 @@
-"""Command line: ``porisph run | validate | table | calibrate | sweep``.
+"""Command line: ``porisph run | validate | table | calibrate | sweep | bench``.
 
     porisph run [CONFIG] [--out DIR] [--dx D] [--t-end T] [--restart CHECKPOINT]
                 [--checkpoint-frames N]
@@ -8,6 +8,7 @@
                 [--max-iter N] [--dx D] [--json FILE]
     porisph sweep CONFIG --set KEY=V1,V2,... [--set ...] [--out DIR] [--dx D]
                 [--t-end T] [--sequential]
+    porisph bench [CASES...] [--dx D [D ...]] [--dtype float32|float64] [--repeats R]
 
 Errors in the input (config keys, missing files, a checkpoint of another scene or a
 corrupt one) are reported as one clear line and exit code 2, never as a traceback; a run
@@ -203,6 +204,9 @@ def main(argv=None) -> int:
     swp.add_argument("--t-end", type=float, help="end time [s]")
     swp.add_argument("--sequential", action="store_true", help="no vmap: one run after another")
     swp.add_argument("--quiet", action="store_true")
+    from porisph_jax import bench
+
+    bench.add_parser(sub)
     args = parser.parse_args(argv)
     commands = {
         "run": _run,
@@ -210,6 +214,7 @@ def main(argv=None) -> int:
         "table": _table,
         "calibrate": _calibrate,
         "sweep": _sweep,
+        "bench": bench.command,
     }
     try:
         return commands[args.command](args)

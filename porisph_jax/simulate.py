@@ -176,8 +176,14 @@ def _describe_failure(step_fn, particles, nbrs, boundary, params, facts, n_fail:
 
 
 def steps_to(t_end: float, dt: float) -> int:
-    """Total number of steps of a run to ``t_end`` (counted from step 0)."""
-    return max(1, math.ceil(round(t_end / dt, 9)))
+    """Total number of steps of a run to ``t_end`` (counted from step 0).
+
+    ``dt`` may be a float32 value (``Params.dt``), off by up to 6e-8 relative: t_end / dt
+    within 1e-6 relative of a whole number counts as that number (a float32 run to
+    20 dt otherwise made 21 steps).
+    """
+    n = t_end / dt
+    return max(1, math.ceil(n - 1e-6 * max(n, 1.0)))
 
 
 def run(

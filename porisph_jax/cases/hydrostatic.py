@@ -3,7 +3,8 @@
 Metrics, all against the analytic rho g (H - z) with H the initial water depth:
 - ``pressure_rms``: RMS over fluid particles of P - rho g (H - z), divided by rho g H,
   time-averaged over the frames of the last 0.2 s;
-- ``speed_max_fraction``: max |U| over all steps after ``speed_after`` s, over sqrt(g H);
+- ``speed_max_fraction``: max |U| over all steps after ``speed_after`` s (the last step
+  of a shorter run, as ``porisph bench --t-end`` makes), over sqrt(g H);
 - ``surface_drift``: change of the free-surface height, the mean over columns of width
   d of the highest fluid particle, between t = 0 and the end [m].
 The tank walls reach the water level: with walls higher than the water, the fluid in
@@ -57,7 +58,7 @@ def run(cfg, dx=None, progress=True) -> dict:
     errors = [p - rho * g * (depth - x[:, -1]) for x, p in frames]
     rms = float(np.mean([np.sqrt(np.mean(e**2)) for e in errors]) / (rho * g * depth))
     t = np.arange(1, result.steps + 1) * cfg.scene.dt
-    late = t >= float(val["speed_after"])
+    late = t >= min(float(val["speed_after"]), t[-1])  # a shorter run: its last step
     speed = float(np.max(result.stats["max_speed"][late]) / np.sqrt(g * depth))
     x_end = np.asarray(result.particles.x[:nf])
     drift = abs(surface_height(x_end, cfg.scene.dx) - surface_height(x_start, cfg.scene.dx))
