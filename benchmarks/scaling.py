@@ -9,10 +9,11 @@ particles at the defaults; dt scaled with d). At each size, after a warm-up chun
 ``repeats``, compilation excluded, chunks of ``steps`` steps):
 
 - ``step_ms``: one step as the solver runs it (CG to the case's tolerance);
-- ``cg_iter_ms``: one CG iteration, from two chunks with CG fixed at k1 and k2
-  iterations (``cg_rtol = 0``, ``cg_maxiter = k``): (t(k2) - t(k1)) / (k2 - k1) per step;
-- ``step_fixed_cg_ms``: one step with CG fixed at k1 iterations (the per-particle work
-  without the growth of the iteration count);
+- ``step_fixed_cg_ms``: one step with CG fixed at k iterations (``cg_rtol = 0``,
+  ``cg_maxiter = k``): the per-particle work without the growth of the iteration count;
+- ``cg_iter_ms``: one CG iteration, (step_ms - step_fixed_cg_ms) / (cg_iters - k). (Two
+  fixed counts k1 < k2 do not work in float32: with rtol = 0, CG runs into round-off,
+  breaks down to NaN and stops early, so t(k2) was not above t(k1).)
 - ``cg_iters``: median CG iterations per step of the timed chunks.
 
 Slopes are least-squares fits of log(time) on log(N) (N = all SPH particles) and of
@@ -66,7 +67,7 @@ def fixed_cg(scene, k: int):
     return dataclasses.replace(scene, facts=facts, params=params)
 
 
-def measure(cfg, dx: float, steps: int, repeats: int, k1: int, k2: int) -> dict:
+def measure(cfg, dx: float, steps: int, repeats: int, k: int) -> dict:
     cfg = job.with_resolution(cfg, dx)
     scene = build_scene(cfg)
     f = scene.facts
@@ -75,16 +76,16 @@ def measure(cfg, dx: float, steps: int, repeats: int, k1: int, k2: int) -> dict:
     )
     _, _, (p, nbrs, _) = timed_chunk(scene, scene.particles, nbrs, steps, 1)  # warm-up
     t_step, stats, _ = timed_chunk(scene, p, nbrs, steps, repeats)
-    t1, _, _ = timed_chunk(fixed_cg(scene, k1), p, nbrs, steps, repeats)
-    t2, _, _ = timed_chunk(fixed_cg(scene, k2), p, nbrs, steps, repeats)
+    t1, _, _ = timed_chunk(fixed_cg(scene, k), p, nbrs, steps, repeats)
+    iters = float(np.median(np.asarray(stats.cg_iters)))
     return {
         "dx": dx,
         "n_particles": f.n_particles,
         "n_fluid": f.n_fluid,
         "neighbour_slots": int(nbrs.idx.shape[1]),
         "step_ms": 1e3 * t_step / steps,
-        "cg_iters": float(np.median(np.asarray(stats.cg_iters))),
-        "cg_iter_ms": 1e3 * (t2 - t1) / (steps * (k2 - k1)),
+        "cg_iters": iters,
+        "cg_iter_ms": 1e3 * (t_step - t1) / (steps * max(iters - k, 1.0)),
         "step_fixed_cg_ms": 1e3 * t1 / steps,
         "rebuilds": int(np.sum(np.asarray(stats.rebuilt))),
     }
@@ -96,14 +97,14 @@ def main():
     ap.add_argument("--dtype", default="float32", choices=("float32", "float64"))
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--k", type=int, nargs=2, default=[10, 30], help="fixed CG iterations k1 k2")
+    ap.add_argument("--k", type=int, default=10, help="the fixed CG iteration count")
     ap.add_argument("--json", default="benchmarks/results/scaling_2d.json")
     args = ap.parse_args()
     cfg = cases.in_dtype(cases.load_case("hydrostatic"), args.dtype)
     job.enable_dtype(cfg)
     rows = []
     for dx in args.dx:
-        rows.append(measure(cfg, dx, args.steps, args.repeats, *args.k))
+        rows.append(measure(cfg, dx, args.steps, args.repeats, args.k))
         print(json.dumps(rows[-1]), flush=True)
     n = [r["n_particles"] for r in rows]
     out = {

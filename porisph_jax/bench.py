@@ -137,23 +137,24 @@ def _fmt(v, spec=".3g") -> str:
     return "" if v is None else format(v, spec)
 
 
+COLUMNS = ["case", "d [m]", "dtype", "particles", "steps", "main error (metric)", "verdict"]
+COLUMNS += ["wall [s]", "compile [s]", "particle-steps/s", "CG it median / max", "rebuild share"]
+
+
 def table(records: list[dict]) -> str:
     """Markdown table of benchmark records (one row per case, d, dtype)."""
-    lines = [
-        "| case | d [m] | dtype | particles | steps | main error (metric) | verdict | "
-        "wall [s] | compile [s] | particle-steps/s | CG it median / max | rebuild share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    rows = []
     for r in records:
         name = r["primary_metric"]
         err = f"{_fmt(r['metrics'][name], '.4g')} ({name})" if name else ""
-        lines.append(
-            f"| {r['case']} | {r['dx']} | {r['dtype']} | {r['n_particles']} | {r['steps']} | "
-            f"{err} | {report.verdict(r['passed'])} | {r['wall_s']:.1f} | {r['compile_s']:.1f} | "
-            f"{_fmt(r['particle_steps_per_s'])} | {_fmt(r['cg_iters_median'], '.0f')} / "
-            f"{r['cg_iters_max']} | {_fmt(r['rebuild_share'], '.1%')} |"
+        rows.append(
+            [r["case"], r["dx"], r["dtype"], r["n_particles"], r["steps"], err]
+            + [report.verdict(r["passed"]), f"{r['wall_s']:.1f}", f"{r['compile_s']:.1f}"]
+            + [_fmt(r["particle_steps_per_s"])]
+            + [f"{_fmt(r['cg_iters_median'], '.0f')} / {r['cg_iters_max']}"]
+            + [_fmt(r["rebuild_share"], ".1%")]
         )
-    return "\n".join(lines) + "\n"
+    return report.markdown(COLUMNS, rows)
 
 
 def plot(records: list[dict], case: str, path: str | Path) -> Path:

@@ -38,12 +38,19 @@ def verdict(passed) -> str:
     return "not judged" if passed is None else ("pass" if passed else "FAIL")
 
 
+def markdown(columns: list[str], rows: list[list]) -> str:
+    """A Markdown table: header ``columns``, one line per row of cells."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+COLUMNS = ["case", "d [m]", "dtype", "particles", "steps", "metric (value / threshold)"]
+COLUMNS += ["verdict", "wall [s]", "compile [s]", "median CG it"]
+
+
 def table(records: list[dict]) -> str:
-    lines = [
-        "| case | d [m] | dtype | particles | steps | metric (value / threshold) | "
-        "verdict | wall [s] | compile [s] | median CG it |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    rows = []
     for r in records:
         parts = []
         for k, v in r["metrics"].items():
@@ -57,12 +64,12 @@ def table(records: list[dict]) -> str:
                 + ("" if judged or thr is None else " (not judged)")
             )
         cg = r.get("solver", {}).get("cg_iters_median", "")
-        lines.append(
-            f"| {r['case']} | {r['dx']} | {r.get('dtype', '')} | {r['n_particles']} | "
-            f"{r['steps']} | {'; '.join(parts)} | {verdict(r['passed'])} | "
-            f"{r['wall_s']:.1f} | {r['compile_s']:.1f} | {_fmt(cg)} |"
+        rows.append(
+            [r["case"], r["dx"], r.get("dtype", ""), r["n_particles"], r["steps"]]
+            + ["; ".join(parts), verdict(r["passed"]), f"{r['wall_s']:.1f}"]
+            + [f"{r['compile_s']:.1f}", _fmt(cg)]
         )
-    return "\n".join(lines) + "\n"
+    return markdown(COLUMNS, rows)
 
 
 def write(
