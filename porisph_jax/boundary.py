@@ -95,6 +95,30 @@ def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
     return jnp.where(has, jnp.sum(weight * carried, axis=1) / jnp.where(has, total, 1.0), 0.0)
 
 
+def neumann_pair_pressure(p_rows, p_all, force_marker_all, pairs, is_fluid_nbr, rho):
+    """Neighbour pressures of the fluid rows in the corrector's pressure gradient, (R, K).
+
+    Fluid neighbours keep their pressure; a boundary neighbour j of row i takes the
+    Neumann value the PPE gave it in row i (§5, ``ppe.neumann_rhs``):
+    P_j = P_i + rho f_J . (x_j - x_i), f_J the force at j's marker.
+
+    [beyond the thesis] The thesis (and :func:`wall_pressure`) give the wall particle one
+    Shepard pressure from its marker. That value is not the one the PPE solved with, and
+    the two part where the marker sees little fluid: a wetting front arriving at the
+    floor of a porous column (the wall pressure ~1 kPa under fluid at ~11 kPa, the
+    marker's sum normalised by its submerged sum). The arrival's pressure impulse then
+    pulls the front into the wall instead of stopping it, the next step needs a larger
+    impulse, and within ~30 steps one particle moves at 465 m/s (porous column, t =
+    0.98 s). With the PPE's own wall values, the corrector applies the pressure the
+    solve was made for. At rest (full support, fluid at rest) the two are the same
+    (both carry P with the gradient rho f); :func:`wall_pressure` stays the boundary
+    particles' output value.
+    """
+    carry = jnp.sum(operators.gather(force_marker_all, pairs) * pairs.rij, axis=-1)
+    wall = p_rows[:, None] - rho * carry
+    return jnp.where(is_fluid_nbr, operators.gather(p_all, pairs), wall)
+
+
 def hold_at_thin_walls(x_old, x_new, u_new, walls):
     """Keep every fluid particle on its side of the thin walls (METHOD.md §8):
     (x, u, held), (n, D), (n, D), (n,) bool.

@@ -106,6 +106,13 @@ def _digest(*arrays) -> str:
     return h.hexdigest()
 
 
+def _plain(value):
+    """A params field as JSON: nested pytrees (``Materials``) field by field."""
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    return np.asarray(value).tolist()
+
+
 def scene_identity(scene: Scene) -> dict:
     """What makes two scenes the same run: facts, params, dtype, initial-array digests."""
     p, b = scene.particles, scene.boundary
@@ -114,7 +121,7 @@ def scene_identity(scene: Scene) -> dict:
             {
                 "facts": dataclasses.asdict(scene.facts),
                 "params": {
-                    f.name: np.asarray(getattr(scene.params, f.name)).tolist()
+                    f.name: _plain(getattr(scene.params, f.name))
                     for f in dataclasses.fields(scene.params)
                 },
                 "dtype": str(p.x.dtype),

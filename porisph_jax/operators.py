@@ -81,23 +81,32 @@ def viscous(u_rows, u_all, nu_pair, vol_all, pairs):
     return jnp.sum(coef[..., None] * du, axis=1)
 
 
-def gradient_symmetric(p_rows, p_all, vol_all, pairs):
-    """<grad P>_i = sum_j V_j (P_j + P_i) grad W_ij, shape (R, D) (§3)."""
-    coef = gather(vol_all, pairs) * (gather(p_all, pairs) + p_rows[:, None])
+def gradient_symmetric(p_rows, p_all, vol_all, pairs, p_pairs=None):
+    """<grad P>_i = sum_j V_j (P_j + P_i) grad W_ij, shape (R, D) (§3).
+
+    ``p_pairs``: (R, K) neighbour pressures P_j per pair, replacing ``p_all`` gathered
+    (the boundary neighbours' Neumann values, ``boundary.neumann_pair_pressure``).
+    """
+    p_j = gather(p_all, pairs) if p_pairs is None else p_pairs
+    coef = gather(vol_all, pairs) * (p_j + p_rows[:, None])
     return jnp.sum(coef[..., None] * pairs.gw, axis=1)
 
 
-def gradient_uncorrected(p_rows, p_all, vol_all, pairs, ratio):
+def gradient_uncorrected(p_rows, p_all, vol_all, pairs, ratio, p_pairs=None):
     """<grad P>_i = rho_hat_i sum_j m_j (P_j / rho_hat_j^2 + P_i / rho_hat_i^2) grad W_ij
-    = sum_j V_j (P_j / r_ij + r_ij P_i) grad W_ij, shape (R, D) (T2.43, no correction)."""
-    coef = gather(vol_all, pairs) * (gather(p_all, pairs) / ratio + ratio * p_rows[:, None])
+    = sum_j V_j (P_j / r_ij + r_ij P_i) grad W_ij, shape (R, D) (T2.43, no correction).
+    ``p_pairs`` as in :func:`gradient_symmetric`."""
+    p_j = gather(p_all, pairs) if p_pairs is None else p_pairs
+    coef = gather(vol_all, pairs) * (p_j / ratio + ratio * p_rows[:, None])
     return jnp.sum(coef[..., None] * pairs.gw, axis=1)
 
 
-def gradient_difference(p_rows, p_all, vol_all, pairs):
+def gradient_difference(p_rows, p_all, vol_all, pairs, p_pairs=None):
     """sum_j V_j (P_j - P_i) grad W_ij = L_i^T grad P for linear P, shape (R, D): the
-    free-surface rows' gradient before ``free_surface.mirrored_gradient``."""
-    coef = gather(vol_all, pairs) * (gather(p_all, pairs) - p_rows[:, None])
+    free-surface rows' gradient before ``free_surface.mirrored_gradient``. ``p_pairs`` as
+    in :func:`gradient_symmetric`."""
+    p_j = gather(p_all, pairs) if p_pairs is None else p_pairs
+    coef = gather(vol_all, pairs) * (p_j - p_rows[:, None])
     return jnp.sum(coef[..., None] * pairs.gw, axis=1)
 
 

@@ -205,21 +205,25 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             p_wall = bc.wall_pressure(p_all0, x, f_marker, vol_all, mpairs, boundary, rho)
             p_all = _concat(p_new, p_wall, facts)
             u_wall = with_walls(u_star)[nf:]
+            # the boundary pressures of the gradient are the PPE's Neumann values
+            f_marker_all = _concat(jnp.zeros_like(u_f), f_marker, facts)
+            p_pairs = bc.neumann_pair_pressure(p_new, p_all, f_marker_all, pairs, is_fluid_nbr, rho)
         else:
             p_all = p_new
             u_wall = particles.u[nf:]
+            p_pairs = None
 
         # Corrector and position update (§4).
         if uncorrected:
-            grad_p = operators.gradient_uncorrected(p_new, p_all, vol_all, pairs, ratio)
+            grad_p = operators.gradient_uncorrected(p_new, p_all, vol_all, pairs, ratio, p_pairs)
         else:
-            grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs)
+            grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
         if facts.porous:
             grad_p = grad_p / moment[:, None]
         if facts.free_surface:
             grad_s = grad_p
             if facts.surface_offset:
-                grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs)
+                grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs, p_pairs)
                 if facts.porous:
                     grad_s = grad_s / moment[:, None]
             grad_p = jnp.where(

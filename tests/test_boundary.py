@@ -42,3 +42,29 @@ def test_a_particle_moved_behind_the_floor_is_put_back_on_it_and_stops_sinking()
     others = np.arange(nf) != bottom_mid
     np.testing.assert_array_equal(xo[others], x_new[others])
     np.testing.assert_array_equal(uo[others], u_new[others])
+
+
+def test_the_gradient_sees_the_neumann_wall_pressure_of_the_ppe():
+    """A boundary neighbour of row i takes P_i + rho f . (x_j - x_i) (§5), not its
+    Shepard value: under fluid at 10 kPa it is ~10 kPa whatever its marker sees."""
+    scene = _tank()
+    facts = scene.facts
+    x = scene.particles.x
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    pairs = neighbors.fluid_pairs(x, nbrs, facts, scene.boundary)
+    nf = facts.n_fluid
+    p_rows = jnp.full((nf,), 1.0e4)
+    p_all = jnp.concatenate([p_rows, jnp.zeros((facts.n_solid,))])  # Shepard-diluted walls
+    force = jnp.zeros((x.shape[0], 2)).at[nf:].set(jnp.array([0.0, -9.81]))
+    is_fluid = pairs.j < nf
+    got = boundary.neumann_pair_pressure(p_rows, p_all, force, pairs, is_fluid, 1000.0)
+    wall = pairs.valid & ~is_fluid
+    dy = x[pairs.j][..., 1] - x[:nf, None, 1]  # x_j - x_i, vertical
+    want = 1.0e4 - 1000.0 * 9.81 * dy
+    assert bool(jnp.any(wall))
+    np.testing.assert_allclose(
+        np.asarray(got)[np.asarray(wall)], np.asarray(want)[np.asarray(wall)]
+    )
+    np.testing.assert_allclose(np.asarray(got)[np.asarray(is_fluid & pairs.valid)], 1.0e4)

@@ -209,3 +209,24 @@ def test_porous_terms_only_in_a_porous_scene():
     porous = primitive_counts(jaxpr.jaxpr)
     assert porous["scatter-add"] > plain["scatter-add"]
     assert total(plain) < total(porous)
+
+
+def test_the_porous_columns_wetting_front_reaches_the_floor_without_blowing_up():
+    """Regression (issues 3, 8): the porous column from its state at step 1900 (t = 0.95
+    s, ``tests/data``), 11 ms before its wetting front reaches the floor. With the
+    boundary particles' Shepard pressure in the corrector (not the PPE's Neumann values,
+    ``boundary.neumann_pair_pressure``) the arrival's pressure impulse pulled the front
+    into the floor: 7 m/s at step 1950, CFL 19 at step 1951."""
+    from pathlib import Path
+
+    from porisph_jax import cases, simulate
+    from porisph_jax.state import Particles
+
+    scene = build_scene(cases.load_case("porous_column"))
+    saved = np.load(Path(__file__).parent / "data" / "porous_column_step1900.npz")
+    like = scene.particles
+    start = Particles(**{k: jax.numpy.asarray(saved[k], getattr(like, k).dtype) for k in saved})
+    result = simulate.run(scene, 0.976, chunk_steps=52, start=start)
+    assert result.steps == 52  # before: SimulationError, CFL 19.4 at step 1951
+    # free fall from the top of the tank (0.6 m) reaches 3.4 m/s; 3.3 m/s measured here
+    assert float(np.max(result.stats["max_speed"])) < 5.0
