@@ -13,7 +13,8 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   skin = 0.5 [dx], chunk = 50, free_surface = true, periodic = false,
                   marker_refine = 2 (porous markers per dx per axis),
                   adaptive_dt = false, cfl = 0.2, density_correction = true,
-                  surface_pressure = "surface" (or "particle", the thesis' P = 0)
+                  surface_pressure = "surface" (or "particle", the thesis' P = 0),
+                  pressure_gradient = "lattice" (or "renormalised": L^-1, porous scenes)
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -128,7 +129,10 @@ class NumericsSection:
     only where porosities differ, so it has no effect without porous media);
     surface_pressure: where the free-surface condition P = 0 holds: "surface" (half a
     particle spacing outside the free-surface particles, ``step.surface_dirichlet``) or
-    "particle" (at the free-surface particles, as in the thesis)."""
+    "particle" (at the free-surface particles, as in the thesis); pressure_gradient: in
+    porous scenes the SPH pressure gradient divided by the lattice moment c
+    ("lattice") or renormalised by the row's L_i^-1 ("renormalised",
+    ``step.renormalised_pressure_gradient``); no effect without porous media."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -143,6 +147,7 @@ class NumericsSection:
     cfl: float = 0.2
     density_correction: bool = True
     surface_pressure: str = "surface"
+    pressure_gradient: str = "lattice"
 
 
 @dataclass(frozen=True)
@@ -642,6 +647,11 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "density_correction": _Key("bool", "the mass and density correction (§3) on/off"),
     "surface_pressure": _Key(
         "choice", "where P = 0 at a free surface", choices=("surface", "particle")
+    ),
+    "pressure_gradient": _Key(
+        "choice",
+        "the porous scenes' pressure-gradient correction",
+        choices=("lattice", "renormalised"),
     ),
 }
 _BOX_KEY = {

@@ -63,6 +63,8 @@ class SceneFacts:
         porous media both are the same sums).
       surface_offset: the free-surface Dirichlet value is the hydrostatic pressure half a
         spacing below the surface (``step.surface_dirichlet``); False: P = 0 (thesis).
+      renormalised: the pressure gradient of porous scenes renormalised by L_i^-1
+        (``step.renormalised_pressure_gradient``); False: divided by the lattice moment c.
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
     """
@@ -81,6 +83,7 @@ class SceneFacts:
     n_porous: int = 0
     density_correction: bool = True
     surface_offset: bool = True
+    renormalised: bool = False
     skin: float = 0.0
     cg_maxiter: int = 1000
 

@@ -72,6 +72,46 @@ def lattice_references(vol_f, facts: SceneFacts):
     )
 
 
+TRACE_MIN = 0.3  # tr L_i / D below this at a free-surface row (a lone particle): keep c
+DET_MIN = 0.05  # det L_i below this at an interior row (an isolated particle): keep c
+
+
+def renormalised_pressure_gradient(grad, lmat, moment, interior):
+    """``numerics.pressure_gradient = "renormalised"`` (porous scenes): the interior rows'
+    pressure gradient L_i^-1 grad, L_i = sum_j V_j (x_j - x_i) (x) grad W_ij over all the
+    row's neighbours (fluid, wall, thin wall; ``operators.correction_matrix``); rows at a
+    free surface or with det L_i <= DET_MIN keep grad / c (c: the lattice moment of
+    :func:`lattice_references`). Shape (R, D). See :func:`surface_moment` for the
+    free-surface rows.
+
+    [beyond the thesis] The lattice moment c is exact only inside a uniform lattice.
+    Where the porous lattice (spacing d / eps0^(1/D)) meets open water or the wall
+    lattice (spacing d), L_i differs from c I by up to tens of per cent (in the
+    caisson's mound at d = 20 mm L_zz / c spans 0.2-1.2 in the transition layer). A
+    mound at rest then holds its water with a biased pressure gradient: the caisson's
+    gauge heads came out 17 mm (RMS) above the steady seepage solver's, 3.5 mm with
+    L_i^-1 and :func:`surface_moment` (d = 20 mm, 0.6 s). Not the default: in the
+    porous column (water falling into a dry layer) it makes the arrival of the wetting
+    front at the floor blow up (det threshold 0.05), or worsens the head (mean 12.3
+    against 9.4 mm, threshold 0.25); the slow seepage of the caisson configs uses it.
+    """
+    ok = interior & (jnp.linalg.det(lmat) > DET_MIN)
+    eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
+    safe = jnp.where(ok[:, None, None], lmat, eye)
+    solved = jnp.linalg.solve(safe, grad[..., None])[..., 0]
+    return jnp.where(ok[:, None], solved, grad / moment[:, None])
+
+
+def surface_moment(lmat, moment):
+    """(R,) tr L_i / D: with ``pressure_gradient = "renormalised"`` the divisor of the
+    free-surface rows' difference gradient (instead of c; c where tr L_i / D <=
+    TRACE_MIN, a particle nearly alone). A surface row's support is cut, so tr L / D is
+    about 0.75 where the lattice gives c = 1; without this the caisson's gauges read
+    12 mm (RMS) high with the interior rows renormalised."""
+    trace = jnp.trace(lmat, axis1=-2, axis2=-1) / lmat.shape[-1]
+    return jnp.where(trace > TRACE_MIN, trace, moment)
+
+
 def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
     """Build the step function for a scene.
 
@@ -219,13 +259,18 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         else:
             grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
         if facts.porous:
-            grad_p = grad_p / moment[:, None]
+            if facts.renormalised:
+                lmat = operators.correction_matrix(vol_all, pairs)
+                grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
+            else:
+                grad_p = grad_p / moment[:, None]
         if facts.free_surface:
             grad_s = grad_p
             if facts.surface_offset:
                 grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs, p_pairs)
                 if facts.porous:
-                    grad_s = grad_s / moment[:, None]
+                    scale = surface_moment(lmat, moment) if facts.renormalised else moment
+                    grad_s = grad_s / scale[:, None]
             grad_p = jnp.where(
                 surface[:, None], free_surface.mirrored_gradient(grad_s, geometry), grad_p
             )

@@ -547,7 +547,7 @@ def test_cli_subprocess(tmp_path):
         [sys.executable, "-m", "porisph_jax.cli", "run", str(bad), "--out", str(tmp_path / "o")],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=600,  # the import of jax alone takes minutes on a loaded 2-core machine
         cwd=Path(__file__).resolve().parents[1],
     )
     assert proc.returncode == 2

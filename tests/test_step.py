@@ -11,6 +11,7 @@ import dataclasses
 from collections import Counter
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.extend import core as jex
@@ -230,3 +231,24 @@ def test_the_porous_columns_wetting_front_reaches_the_floor_without_blowing_up()
     assert result.steps == 52  # before: SimulationError, CFL 19.4 at step 1951
     # free fall from the top of the tank (0.6 m) reaches 3.4 m/s; 3.3 m/s measured here
     assert float(np.max(result.stats["max_speed"])) < 5.0
+
+
+def test_renormalised_pressure_gradient_rows():
+    """L^-1 grad on interior rows with a regular L; grad / c on a free-surface row and
+    on a row with a (near) singular L; tr L / D as the surface divisor."""
+    from porisph_jax.step import renormalised_pressure_gradient, surface_moment
+
+    lmat = jnp.asarray(
+        [
+            [[0.9, 0.1], [0.0, 0.8]],  # interior, regular
+            [[0.9, 0.1], [0.0, 0.8]],  # the same L, a free-surface row
+            [[1e-3, 0.0], [0.0, 1e-3]],  # interior, nearly alone
+        ]
+    )
+    grad = jnp.asarray([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]])
+    moment = jnp.asarray([0.93, 0.93, 0.93])
+    interior = jnp.asarray([True, False, True])
+    got = np.asarray(renormalised_pressure_gradient(grad, lmat, moment, interior))
+    assert np.allclose(got[0], np.linalg.solve(np.asarray(lmat[0]), [1.0, 2.0]))
+    assert np.allclose(got[1:], np.asarray(grad[1:]) / 0.93)
+    assert np.allclose(np.asarray(surface_moment(lmat, moment)), [0.85, 0.85, 0.93])

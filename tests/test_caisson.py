@@ -1,0 +1,65 @@
+"""The main job: the caisson breakwater (configs/caisson_case1.toml), its basins, gauges
+and assessment; the channel length does not change the answer (slow)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from porisph_jax import cli, job
+from porisph_jax.config import load_config
+
+
+def test_porisph_run_without_config_runs_caisson_case1(tmp_path):
+    out = tmp_path / "run"
+    code = cli.main(["run", "--t-end", "0.05", "--out", str(out), "--quiet"])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scene"] == "caisson_case1" and summary["status"] == "finished"
+    assert set(summary["basins"]) >= {"sea", "harbour", "moved_total"}
+    piping = summary["piping"]
+    assert len(piping["gauges"]["sph"]) == len(piping["gauges"]["steady"]) == 17
+    assert np.all(np.isfinite(piping["gauges"]["sph"]))
+    assert piping["exit_zone"]["steady"]["n_points"] > 0
+    assert "verdict" in piping and "criterion" in piping["verdict"]
+    for name in (
+        "caisson_case1.xdmf",
+        "gauges.csv",
+        "markers.h5",
+        "piping_head.png",
+        "piping_gradient.png",
+        "piping_velocity.png",
+        "checkpoint.h5",
+    ):
+        assert (out / name).exists(), name
+
+
+def _longer_channel(cfg, extra: float):
+    """The same section with both channels ``extra`` metres longer (tank, water, basins)."""
+    d = cfg.to_dict()
+    tank = d["wall"][0]
+    tank["min"][0] -= extra
+    tank["max"][0] += extra
+    verts = d["fluid"][0]["vertices"]
+    for v in verts:
+        if v[0] <= -1.2 + 1e-9:
+            v[0] -= extra
+        elif v[0] >= 1.4 - 1e-9:
+            v[0] += extra
+    d["basin"][0]["x_min"] -= extra
+    d["basin"][1]["x_max"] += extra
+    return cfg.override({"wall": d["wall"], "fluid": d["fluid"], "basin": d["basin"]})
+
+
+@pytest.mark.slow
+def test_channel_length_does_not_change_the_gauge_heads(tmp_path):
+    """Basins 0.4 m longer on both sides: the gauge heads (window means) agree within
+    2 mm (d = 20 mm, 0.6 s; the gauge tolerance against the steady solver is 5 mm RMS)."""
+    base = load_config(cli.default_config())
+    base = base.override({"scene.t_end": 0.6, "piping.average_from": 0.3})
+    heads = []
+    for k, cfg in enumerate((base, _longer_channel(base, 0.4))):
+        s = job.run_config(cfg, tmp_path / str(k), progress=False)
+        heads.append(np.array(s["piping"]["gauges"]["sph"]))
+    diff = np.abs(heads[1] - heads[0])
+    assert diff.max() < 2e-3, diff
