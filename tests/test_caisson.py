@@ -62,4 +62,8 @@ def test_channel_length_does_not_change_the_gauge_heads(tmp_path):
         s = job.run_config(cfg, tmp_path / str(k), progress=False)
         heads.append(np.array(s["piping"]["gauges"]["sph"]))
     diff = np.abs(heads[1] - heads[0])
+    print(
+        f"channel +0.4 m: max gauge difference {1e3 * diff.max():.2f} mm, RMS "
+        f"{1e3 * np.sqrt(np.mean(diff**2)):.2f} mm"
+    )
     assert diff.max() < 2e-3, diff

@@ -2,7 +2,7 @@
 Darcy-Forchheimer solver (``porisph_jax.seepage``) on the same section.
 
 Each case runs as the main job does (``job.run_config``: basins, gauges, assessment,
-into ``runs/validate_caisson/<name>``); its metrics, from ``summary.json``:
+into ``runs/validate_caisson/dx<d>/<name>``); its metrics, from ``summary.json``:
 - ``level_error_<case>``: the larger |window-mean level - target| of the two basins [m]
   (``level_max_deviation_<case>``: the largest instantaneous one, reported);
 - ``gauge_rms_<case>``, ``gauge_max_<case>``: SPH vs steady gauge heads [m];
@@ -47,8 +47,9 @@ def run(cfg, dx=None, progress=True, out_root: str | Path = "runs/validate_caiss
         )
     job.enable_dtype(cfg1)
     summaries = {}
+    folder = Path(out_root) / f"dx{cfg1.scene.dx:g}"
     for tag, c in (("case1", cfg1), ("case2", cfg2)):
-        summaries[tag] = job.run_config(c, Path(out_root) / c.scene.name, progress=progress)
+        summaries[tag] = job.run_config(c, folder / c.scene.name, progress=progress)
     metrics = {}
     for tag, s in summaries.items():
         metrics.update(_metrics(s, tag))
