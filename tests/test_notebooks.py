@@ -28,8 +28,8 @@ def _run_notebook(path: Path, cwd: Path, monkeypatch):
     return nb
 
 
-def test_quickstart_runs(tmp_path, monkeypatch):
-    nb = _run_notebook(NOTEBOOKS / "quickstart.ipynb", tmp_path, monkeypatch)
+def _outputs(nb):
+    """(images, stream text) of an executed notebook; no cell may have raised."""
     outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.output_type == "error"]
     images = [
@@ -37,22 +37,21 @@ def test_quickstart_runs(tmp_path, monkeypatch):
         for o in outputs
         if o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
     ]
-    assert images, "the notebook drew no figure"
     text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    return images, text
+
+
+def test_quickstart_runs(tmp_path, monkeypatch):
+    nb = _run_notebook(NOTEBOOKS / "quickstart.ipynb", tmp_path, monkeypatch)
+    images, text = _outputs(nb)
+    assert images, "the notebook drew no figure"
     assert "wall_s" in text and "particles" in text
 
 
 def test_calibration_runs(tmp_path, monkeypatch):
     nb = _run_notebook(NOTEBOOKS / "calibration.ipynb", tmp_path, monkeypatch)
-    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-    assert not [o for o in outputs if o.output_type == "error"]
-    images = [
-        o
-        for o in outputs
-        if o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
-    ]
+    images, text = _outputs(nb)
     assert len(images) >= 2, "the notebook drew fewer than two figures"
-    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
     # the twin truth is recovered (the notebook prints the fitted factors)
     alpha = float(re.search(r"alpha_factor=([0-9.]+)", text).group(1))
     beta = float(re.search(r"beta_factor=([0-9.]+)", text).group(1))
@@ -62,15 +61,8 @@ def test_calibration_runs(tmp_path, monkeypatch):
 def test_caisson_piping_runs(tmp_path, monkeypatch):
     monkeypatch.setenv("PORISPH_NB_CAISSON_DX", "0.02")
     nb = _run_notebook(NOTEBOOKS / "caisson_piping.ipynb", tmp_path, monkeypatch)
-    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-    assert not [o for o in outputs if o.output_type == "error"]
-    images = [
-        o
-        for o in outputs
-        if o.output_type in ("display_data", "execute_result") and "image/png" in o.get("data", {})
-    ]
+    images, text = _outputs(nb)
     assert len(images) >= 3, "the notebook drew fewer than three figures"
-    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
     # the steady solver's sheet-pile effect (the thesis: a large reduction)
     ratio = float(re.search(r"Case 2 / Case 1 exit-zone mean \|i\| = ([0-9.]+)", text).group(1))
     assert ratio < 0.3
