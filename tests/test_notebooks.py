@@ -62,7 +62,7 @@ def test_caisson_piping_runs(tmp_path, monkeypatch):
     monkeypatch.setenv("PORISPH_NB_CAISSON_DX", "0.02")
     nb = _run_notebook(NOTEBOOKS / "caisson_piping.ipynb", tmp_path, monkeypatch)
     images, text = _outputs(nb)
-    assert len(images) >= 3, "the notebook drew fewer than three figures"
+    assert len(images) >= 4, "the notebook drew fewer than four figures"
     # the steady solver's sheet-pile effect (the thesis: a large reduction)
     ratio = float(re.search(r"Case 2 / Case 1 exit-zone mean \|i\| = ([0-9.]+)", text).group(1))
     assert ratio < 0.3
