@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
 
 from porisph_jax.config import BasinSpec
@@ -191,8 +192,6 @@ class Controller:
         self.history: list[tuple[float, int, tuple[float, ...]]] = []
 
     def __call__(self, particles):
-        import jax.numpy as jnp
-
         nf = self.n_fluid
         water = np.asarray(particles.mass)[:nf] / self.rho
         x, u, p, done = transfer(
