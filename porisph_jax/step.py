@@ -260,7 +260,12 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
         if facts.porous:
             if facts.renormalised:
-                lmat = operators.correction_matrix(vol_all, pairs)
+                # the free-surface test's L (same volumes and pairs), else computed here
+                lmat = (
+                    geometry.lmat
+                    if facts.free_surface
+                    else operators.correction_matrix(vol_all, pairs)
+                )
                 grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
             else:
                 grad_p = grad_p / moment[:, None]

@@ -21,12 +21,8 @@ import numpy as np
 from porisph_jax import job
 from porisph_jax.cases import record, simulate_case
 from porisph_jax.cases.hydrostatic import surface_height
+from porisph_jax.gauges import piezometric_head
 from porisph_jax.scene import build_scene
-
-
-def piezometric_head(x: np.ndarray, p: np.ndarray, rho: float, g: float, datum: float):
-    """Piezo = P / (rho g) + z - datum [m] (METHOD.md §9)."""
-    return p / (rho * g) + x[:, -1] - datum
 
 
 def measure(cfg, progress=True):
@@ -41,7 +37,7 @@ def measure(cfg, progress=True):
     def probe(particles, stats):
         if stats is not None and float(particles.t) >= start:
             x, p = np.asarray(particles.x[:nf]), np.asarray(particles.p[:nf])
-            heads.append(piezometric_head(x, p, rho, g, 0.0))
+            heads.append(piezometric_head(p, x[:, -1], rho, g, 0.0))
             tops.append(surface_height(x, cfg.scene.dx))
 
     result = simulate_case(cfg, scene, probe, progress)
