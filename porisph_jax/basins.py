@@ -114,16 +114,30 @@ def surface_row(x: np.ndarray, basin: BasinSpec, d: float) -> np.ndarray:
 def fill_to_levels(x: np.ndarray, u: np.ndarray, water: np.ndarray, basins, d: float):
     """The initial fill: the water body of each basin brought to its level (module doc).
 
-    The lattice puts the surface at a whole number of rows, h_lattice = top + d / 2; the
-    missing (or surplus) depth level - h_lattice is added as particles one spacing above
-    the top row, spread evenly over that row's columns (or taken evenly from it), so
-    that the volume of the water body, not only of the strip, matches the level (the
-    levels are then held by exchanges alone). Returns ``(x, u, water, changes)``;
-    changes: particles added (+) or removed (-) per basin.
+    The lattice puts the surface at a whole number of rows, h_lattice = top + d / 2.
+    Whole rows of the water body (:func:`surface_row`) are first taken off, or copied
+    one spacing higher, while the level is a spacing or more away (a level swept away
+    from the config's water polygon); the rest of the depth, level - h_lattice, is added
+    as particles one spacing above the top row, spread evenly over that row's columns
+    (or taken evenly from it), so that the volume of the water body, not only of the
+    strip, matches the level (the levels are then held by exchanges alone). Returns
+    ``(x, u, water, changes)``; changes: particles added (+) or removed (-) per basin.
     """
     changes = []
     for basin in basins:
+        n_before = len(x)
         row = surface_row(x, basin, d)
+        while abs(basin.level - (float(x[row[0], 1]) + 0.5 * d)) >= d:
+            if basin.level > float(x[row[0], 1]):
+                new = x[row] + np.array([0.0, d])
+                x = np.concatenate([x, new])
+                u = np.concatenate([u, np.zeros_like(new)])
+                water = np.concatenate([water, np.full(len(new), d * d)])
+            else:
+                keep = np.ones(len(x), bool)
+                keep[row] = False
+                x, u, water = x[keep], u[keep], water[keep]
+            row = surface_row(x, basin, d)
         top = float(x[row[0], 1])
         n = int(np.rint((basin.level - (top + 0.5 * d)) * len(row) / d))
         pick = row[np.argsort(x[row, 0])]
@@ -137,7 +151,7 @@ def fill_to_levels(x: np.ndarray, u: np.ndarray, water: np.ndarray, basins, d: f
             keep = np.ones(len(x), bool)
             keep[pick] = False
             x, u, water = x[keep], u[keep], water[keep]
-        changes.append(n)
+        changes.append(len(x) - n_before)
     return x, u, water, tuple(changes)
 
 

@@ -21,6 +21,16 @@ bounds [lo, hi] per key):
 * ``"lbfgs"`` (scipy's L-BFGS-B): the gradient dF/dtheta by reverse mode (``jax.grad``
   through the checkpointed rollout, cost independent of K); for many parameters.
 
+``jacobian="fd"`` (Gauss-Newton only) replaces the forward-mode Jacobian by central
+differences in ln theta of step ``fd_step`` (2K + 1 runs per evaluation): a secant
+Jacobian over a finite range of the parameters. [beyond the thesis] It is for violent
+free-surface flows over many steps (the porous dam break of Liu et al. 1999), whose
+exact derivative is dominated by the sensitivity of the splash to its events (surface
+flags, clamps, rebuilds): there dr/dbeta by forward mode is 270 where the differences
+give 56, 6.5 and 5.6 at the steps 1e-3, 0.03 and 0.1 (d = 15 mm, 0.8 s), so
+Gauss-Newton on the exact derivative finds no descent; the misfit itself varies
+smoothly on the 10 % scale.
+
 :func:`calibrate` returns the fitted values, the sensitivities at the optimum (the
 Jacobian, the gradient, the Gauss-Newton standard errors) and the misfit history.
 """
@@ -44,6 +54,7 @@ from porisph_jax.state import Scene
 
 SERIES_KINDS = ("velocity", "level", "pressure", "volume", "discharge")
 METHODS = ("gauss-newton", "lbfgs")
+JACOBIANS = ("forward", "fd")
 
 
 @dataclass(frozen=True)
@@ -396,8 +407,9 @@ class CalibrationResult:
     there (the sensitivities of the weighted residuals); std_error: (K,) Gauss-Newton
     standard errors sqrt(diag((J^T J)^-1) 2F / (M - K)) (0 for a perfect fit);
     history: per iteration {iteration, misfit, values, wall_s}; evaluations: rollouts
-    with derivatives done; wall_s: total (compilation included); converged: the
-    stopping test was met (not the iteration cap).
+    with derivatives done (with ``jacobian_kind`` "fd": every residual run); wall_s:
+    total (compilation included); converged: the stopping test was met (not the
+    iteration cap).
     """
 
     keys: tuple[str, ...]
@@ -413,11 +425,13 @@ class CalibrationResult:
     evaluations: int
     wall_s: float
     converged: bool
+    jacobian_kind: str = "forward"
 
     def summary(self) -> dict:
         """A JSON-able record."""
         return {
             "method": self.method,
+            "jacobian": self.jacobian_kind,
             "parameters": {
                 k: {
                     "initial": float(self.initial[i]),
@@ -448,8 +462,12 @@ def _std_error(jac: np.ndarray, misfit: float) -> np.ndarray:
     return np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
-def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history):
-    """Levenberg-Marquardt on z = ln theta; ``jac_fn(z) -> (r, J_z)`` (numpy)."""
+def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history, res_fn=None):
+    """Levenberg-Marquardt on z = ln theta; ``jac_fn(z) -> (r, J_z)`` (numpy).
+
+    ``res_fn(z) -> r``: where given, a trial point is judged by its residuals alone and
+    the Jacobian is taken only at accepted points (the difference Jacobian costs 2K
+    runs more than r)."""
     z = np.clip(z0, lo, hi)
     r, jz = jac_fn(z)
     f = 0.5 * float(r @ r)
@@ -461,10 +479,12 @@ def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history):
         damp = lam * np.diag(np.maximum(np.diag(h), 1e-12))
         dz = -np.linalg.solve(h + damp, g)
         z_new = np.clip(z + dz, lo, hi)
-        r_new, jz_new = jac_fn(z_new)
+        r_new, jz_new = jac_fn(z_new) if res_fn is None else (res_fn(z_new), None)
         evals += 1
         f_new = 0.5 * float(r_new @ r_new)
         if f_new < f:
+            if jz_new is None:
+                jz_new = jac_fn(z_new)[1]
             it += 1
             step = float(np.max(np.abs(z_new - z)))
             z, r, jz, f_old, f = z_new, r_new, jz_new, f, f_new
@@ -498,8 +518,13 @@ def calibrate(
     max_iter: int = 20,
     tol: float = 1e-8,
     checkpoint: str = "chunk",
+    jacobian: str = "forward",
+    fd_step: float = 0.1,
 ) -> CalibrationResult:
     """Fit ``keys`` (default ``obs.parameters``) of ``scene`` to ``obs`` (module docstring).
+
+    jacobian: "forward" (``jax.jacfwd``) or "fd" (central differences of step
+    ``fd_step`` in ln theta; Gauss-Newton only, module docstring).
 
     initial: (K,) starting values (default: the scene's). Stops when a step changes no
     ln theta by more than ``tol``, the misfit decreases by less than ``tol`` of itself,
@@ -508,6 +533,10 @@ def calibrate(
     """
     if method not in METHODS:
         raise ConfigError(obs.source, "method", f"one of {', '.join(METHODS)}, got {method!r}")
+    if jacobian not in JACOBIANS or (jacobian == "fd" and method != "gauss-newton"):
+        raise ConfigError(
+            obs.source, "jacobian", f"'forward', or 'fd' with gauss-newton; got {jacobian!r}"
+        )
     t0 = time.perf_counter()
     model = build_model(scene, obs, keys, checkpoint)
     keys = model.keys
@@ -533,9 +562,31 @@ def calibrate(
 
         return call
 
-    jac_of = dj.memo(make_jac)
+    def make_res(m):
+        res = make_residuals(m, obs)
+
+        def call(z):
+            r, stats = res(jnp.exp(z))
+            return r, dj.health(stats)
+
+        return jax.jit(call)
+
+    jac_of, res_of = dj.memo(make_jac), dj.memo(make_res)
+
+    def res_fn(z):
+        r, m = dj.run(holder["model"], res_of, jnp.asarray(z))
+        holder["model"] = m
+        holder["evals"] += 1
+        return np.asarray(r)
 
     def jac_fn(z):
+        if jacobian == "fd":
+            cols = []
+            for k in range(len(z)):
+                step = np.zeros(len(z))
+                step[k] = fd_step
+                cols.append((res_fn(z + step) - res_fn(z - step)) / (2.0 * fd_step))
+            return res_fn(z), np.stack(cols, axis=1)
         (r, jz), m = dj.run(holder["model"], jac_of, jnp.asarray(z))
         holder["model"] = m
         holder["evals"] += 1
@@ -543,7 +594,15 @@ def calibrate(
 
     if method == "gauss-newton":
         z, r, jz, _, converged, iters = _gauss_newton(
-            jac_fn, np.log(theta0), lo, hi, max_iter, tol, t0, history
+            jac_fn,
+            np.log(theta0),
+            lo,
+            hi,
+            max_iter,
+            tol,
+            t0,
+            history,
+            res_fn if jacobian == "fd" else None,
         )
     else:
         z, converged, iters = _lbfgs(
@@ -567,6 +626,7 @@ def calibrate(
         evaluations=holder["evals"],
         wall_s=time.perf_counter() - t0,
         converged=converged,
+        jacobian_kind=jacobian,
     )
 
 

@@ -4,7 +4,7 @@
                 [--checkpoint-frames N]
     porisph validate CASE [--dx D] [--json FILE] [--dtype float32|float64]
     porisph table [--results DIR]
-    porisph calibrate CONFIG OBS [--fit KEY,KEY] [--method gauss-newton|lbfgs]
+    porisph calibrate CONFIG OBS [--fit KEY,KEY] [--method gauss-newton|lbfgs] [--jacobian fd]
                 [--max-iter N] [--dx D] [--json FILE]
     porisph sweep CONFIG --set KEY=V1,V2,... [--set ...] [--out DIR] [--dx D]
                 [--t-end T] [--sequential]
@@ -117,7 +117,14 @@ def _calibrate(args) -> int:
     print(f"porisph: calibrating {cfg.scene.name} against {args.obs}", file=sys.stderr)
     try:
         res = calibrate.calibrate(
-            scene, obs, keys, method=args.method, max_iter=args.max_iter, checkpoint=args.checkpoint
+            scene,
+            obs,
+            keys,
+            method=args.method,
+            max_iter=args.max_iter,
+            checkpoint=args.checkpoint,
+            jacobian=args.jacobian,
+            fd_step=args.fd_step,
         )
     except simulate.SimulationError as err:
         print(f"porisph: a calibration run stopped: {err}", file=sys.stderr)
@@ -152,7 +159,9 @@ def _sweep(args) -> int:
         raise ConfigError("--set", "--set", "nothing to sweep: give --set KEY=V1,V2,...")
     out = Path(args.out) if args.out else Path("runs") / f"{cfg.scene.name}_sweep"
     try:
-        results = sweep.sweep(cfg, sets, batched=not args.sequential, progress=not args.quiet)
+        results = sweep.sweep(
+            cfg, sets, batched=not args.sequential, progress=not args.quiet, out=out
+        )
     except simulate.SimulationError as err:
         print(f"porisph: a sweep run stopped: {err}", file=sys.stderr)
         return 1
@@ -199,6 +208,13 @@ def main(argv=None) -> int:
     cal.add_argument("--fit", help="comma-separated config keys to fit (default: the file's)")
     cal.add_argument("--method", choices=["gauss-newton", "lbfgs"], default="gauss-newton")
     cal.add_argument("--max-iter", type=int, default=20)
+    cal.add_argument(
+        "--jacobian",
+        choices=["forward", "fd"],
+        default="forward",
+        help="Gauss-Newton's Jacobian: forward mode, or central differences in ln theta",
+    )
+    cal.add_argument("--fd-step", type=float, default=0.1, help="the difference step in ln theta")
     cal.add_argument("--checkpoint", choices=["chunk", "step", "none"], default="chunk")
     cal.add_argument("--dx", type=float, help="particle spacing d [m] (dt scales with it)")
     cal.add_argument("--json", help="write the calibration record to this file")

@@ -14,7 +14,7 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   marker_refine = 2 (porous markers per dx per axis),
                   adaptive_dt = false, cfl = 0.2, density_correction = true,
                   surface_pressure = "surface" (or "particle", the thesis' P = 0),
-                  pressure_gradient = "lattice" (or "renormalised": L^-1, porous scenes)
+                  pressure_gradient = "lattice" (or "renormalised" | "shifted": L^-1, porous)
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -131,8 +131,9 @@ class NumericsSection:
     particle spacing outside the free-surface particles, ``step.surface_dirichlet``) or
     "particle" (at the free-surface particles, as in the thesis); pressure_gradient: in
     porous scenes the SPH pressure gradient divided by the lattice moment c
-    ("lattice") or renormalised by the row's L_i^-1 ("renormalised",
-    ``step.renormalised_pressure_gradient``); no effect without porous media."""
+    ("lattice"), renormalised by the row's L_i^-1 ("renormalised",
+    ``step.renormalised_pressure_gradient``), or the minimum-pressure form renormalised
+    ("shifted", ``operators.gradient_shifted``); no effect without porous media."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -651,7 +652,7 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "pressure_gradient": _Key(
         "choice",
         "the porous scenes' pressure-gradient correction",
-        choices=("lattice", "renormalised"),
+        choices=("lattice", "renormalised", "shifted"),
     ),
 }
 _BOX_KEY = {

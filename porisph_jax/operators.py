@@ -101,13 +101,33 @@ def gradient_uncorrected(p_rows, p_all, vol_all, pairs, ratio, p_pairs=None):
     return jnp.sum(coef[..., None] * pairs.gw, axis=1)
 
 
+def _offset_gradient(p_j, p_ref, vol_all, pairs):
+    """sum_j V_j (P_j - p_ref_i) grad W_ij, shape (R, D)."""
+    coef = gather(vol_all, pairs) * (p_j - p_ref[:, None])
+    return jnp.sum(coef[..., None] * pairs.gw, axis=1)
+
+
 def gradient_difference(p_rows, p_all, vol_all, pairs, p_pairs=None):
     """sum_j V_j (P_j - P_i) grad W_ij = L_i^T grad P for linear P, shape (R, D): the
     free-surface rows' gradient before ``free_surface.mirrored_gradient``. ``p_pairs`` as
     in :func:`gradient_symmetric`."""
     p_j = gather(p_all, pairs) if p_pairs is None else p_pairs
-    coef = gather(vol_all, pairs) * (p_j - p_rows[:, None])
-    return jnp.sum(coef[..., None] * pairs.gw, axis=1)
+    return _offset_gradient(p_j, p_rows, vol_all, pairs)
+
+
+def gradient_shifted(p_rows, p_all, vol_all, pairs, p_pairs=None):
+    """sum_j V_j (P_j - P^_i) grad W_ij with P^_i = min(P_i, min_j P_j), shape (R, D):
+    the minimum-pressure form of MPS (Koshizuka & Oka 1996) in SPH weights.
+
+    [beyond the thesis] It is the difference form (exact for linear P after L_i^-1) plus
+    (P_i - P^_i) sum_j V_j grad W_ij, which keeps every pair repulsive (P_j - P^_i >= 0)
+    like the symmetric form, but whose spurious part scales with the pressure change
+    across one support, not with P_i itself: where the porous lattice meets open water
+    sum_j V_j grad W_ij is not zero and the symmetric form's 2 P_i sum_j V_j grad W_ij
+    grows with depth. ``p_pairs`` as in :func:`gradient_symmetric`."""
+    p_j = gather(p_all, pairs) if p_pairs is None else p_pairs
+    p_hat = jnp.minimum(p_rows, jnp.min(jnp.where(pairs.valid, p_j, jnp.inf), axis=1))
+    return _offset_gradient(p_j, p_hat, vol_all, pairs)
 
 
 def kernel_sum(vol_rows, vol_all, pairs, facts):

@@ -683,7 +683,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         n_porous=len(ps.porous_x),
         density_correction=bool(cfg.numerics.density_correction),
         surface_offset=cfg.numerics.surface_pressure == "surface",
-        renormalised=cfg.numerics.pressure_gradient == "renormalised",
+        pressure_gradient=cfg.numerics.pressure_gradient,
         skin=float(cfg.numerics.skin * d),
         cg_maxiter=int(cfg.numerics.cg_maxiter),
     )

@@ -63,8 +63,10 @@ class SceneFacts:
         porous media both are the same sums).
       surface_offset: the free-surface Dirichlet value is the hydrostatic pressure half a
         spacing below the surface (``step.surface_dirichlet``); False: P = 0 (thesis).
-      renormalised: the pressure gradient of porous scenes renormalised by L_i^-1
-        (``step.renormalised_pressure_gradient``); False: divided by the lattice moment c.
+      pressure_gradient: the pressure gradient of porous scenes: "lattice" (the
+        symmetric form divided by the lattice moment c), "renormalised" (the symmetric
+        form times L_i^-1, ``step.renormalised_pressure_gradient``) or "shifted" (the
+        minimum-pressure form ``operators.gradient_shifted`` times L_i^-1).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
     """
@@ -83,7 +85,7 @@ class SceneFacts:
     n_porous: int = 0
     density_correction: bool = True
     surface_offset: bool = True
-    renormalised: bool = False
+    pressure_gradient: str = "lattice"
     skin: float = 0.0
     cg_maxiter: int = 1000
 

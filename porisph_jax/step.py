@@ -94,6 +94,10 @@ def renormalised_pressure_gradient(grad, lmat, moment, interior):
     porous column (water falling into a dry layer) it makes the arrival of the wetting
     front at the floor blow up (det threshold 0.05), or worsens the head (mean 12.3
     against 9.4 mm, threshold 0.25); the slow seepage of the caisson configs uses it.
+    With ``pressure_gradient = "shifted"`` ``grad`` is the minimum-pressure form
+    (``operators.gradient_shifted``) instead of the symmetric one: the porous column's
+    head comes out right to 1.3 mm on average (d = 10 mm), but the caisson's gauges at
+    d = 10 mm read 7.0 mm RMS from the steady solver's (6.1 mm with the symmetric form).
     """
     ok = interior & (jnp.linalg.det(lmat) > DET_MIN)
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
@@ -254,27 +258,27 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             p_pairs = None
 
         # Corrector and position update (§4).
+        renormalise = facts.porous and facts.pressure_gradient != "lattice"
         if uncorrected:
             grad_p = operators.gradient_uncorrected(p_new, p_all, vol_all, pairs, ratio, p_pairs)
+        elif renormalise and facts.pressure_gradient == "shifted":
+            grad_p = operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs)
         else:
             grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
-        if facts.porous:
-            if facts.renormalised:
-                # the free-surface test's L (same volumes and pairs), else computed here
-                lmat = (
-                    geometry.lmat
-                    if facts.free_surface
-                    else operators.correction_matrix(vol_all, pairs)
-                )
-                grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
-            else:
-                grad_p = grad_p / moment[:, None]
+        if renormalise:
+            # the free-surface test's L (same volumes and pairs), else computed here
+            lmat = (
+                geometry.lmat if facts.free_surface else operators.correction_matrix(vol_all, pairs)
+            )
+            grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
+        elif facts.porous:
+            grad_p = grad_p / moment[:, None]
         if facts.free_surface:
             grad_s = grad_p
             if facts.surface_offset:
                 grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs, p_pairs)
                 if facts.porous:
-                    scale = surface_moment(lmat, moment) if facts.renormalised else moment
+                    scale = surface_moment(lmat, moment) if renormalise else moment
                     grad_s = grad_s / scale[:, None]
             grad_p = jnp.where(
                 surface[:, None], free_surface.mirrored_gradient(grad_s, geometry), grad_p

@@ -11,8 +11,10 @@ keys split in two:
   traced variants.
 
 Each variant runs to t_end in one compiled call (no output frames) and gives a summary
-(:func:`summarise`); :func:`write` puts one ``summary.json`` per variant and a combined
-``sweep.csv`` / ``sweep.json`` into the output folder.
+(:func:`summarise`). A scene with level-controlled basins or a ``[piping]`` table (the
+caisson) runs every variant as the job does instead, one after another, each with its
+outputs and the piping summary (:func:`job_summary`). :func:`write` puts one summary
+per variant and a combined ``sweep.csv`` / ``sweep.json`` into the output folder.
 """
 
 from __future__ import annotations
@@ -146,6 +148,51 @@ def summarise(rollout, model: dj.Model) -> dict:
     }
 
 
+def is_job_scene(cfg: SceneConfig) -> bool:
+    """A scene whose runs need the job between chunks: level-controlled basins (moved
+    particles) or the piping assessment (gauges, markers, the steady solver)."""
+    return bool(cfg.basin) or cfg.piping is not None
+
+
+def job_summary(summary: dict) -> dict:
+    """The scalars of one job variant for the combined table: levels, gauges, exit zone
+    (both solvers) and the verdict, beside the job's own ``summary.json`` entries."""
+    row = {k: v for k, v in summary.items() if isinstance(v, (int, float, bool))}
+    basins = summary.get("basins") or {}
+    names = [k for k in basins if isinstance(basins[k], dict)]
+    if names:
+        row["level_error_max"] = max(
+            abs(basins[n]["window_mean"] - basins[n]["target"]) for n in names
+        )
+    piping = summary.get("piping")
+    if piping:
+        zone = piping["exit_zone"]
+        row.update(
+            gauge_rms=piping["gauges"]["rms"],
+            gauge_max=piping["gauges"]["max"],
+            exit_mean_sph=zone["sph"]["mean_abs"],
+            exit_max_sph=zone["sph"]["max_abs"],
+            exit_mean_steady=zone["steady"]["mean_abs"],
+            exit_max_steady=zone["steady"]["max_abs"],
+            i_c=zone["sph"]["i_c"],
+            piping_sph=bool(zone["sph"]["mean_abs"] > zone["sph"]["i_c"]),
+        )
+    return row
+
+
+def _job_sweep(cfg: SceneConfig, sets: dict, out: Path, progress: bool) -> list[dict]:
+    """Every variant (traced keys too) as a full job, one after another: the basins move
+    particles between chunks, which a vmapped rollout cannot."""
+    results = []
+    for i, values in enumerate(_product(sets)):
+        variant_cfg = cfg.override(values)
+        if progress:
+            print(f"porisph sweep: variant {i}: {values}", flush=True)
+        summary = job.run_config(variant_cfg, out / f"variant_{i:03d}", progress=progress)
+        results.append({"values": values, **job_summary(summary), "job": summary})
+    return results
+
+
 def sweep(
     cfg: SceneConfig,
     sets: dict,
@@ -154,9 +201,19 @@ def sweep(
     probes=DEFAULT_PROBES,
     batched: bool = True,
     progress: bool = False,
+    out: str | Path | None = None,
 ) -> list[dict]:
-    """Run every variant of ``sets`` (key -> values); returns one summary per variant."""
+    """Run every variant of ``sets`` (key -> values); returns one summary per variant.
+
+    A scene with basins or a ``[piping]`` table (:func:`is_job_scene`) runs each variant
+    as the job does (``job.run_config`` into ``out/variant_NNN``, its outputs and
+    figures included; ``out`` is then required); any other scene runs its traced
+    variants as one vmap batch per layout."""
     job.enable_dtype(cfg)
+    if is_job_scene(cfg):
+        if out is None:
+            raise ConfigError(cfg.source, "out", "a sweep of a job scene needs an output folder")
+        return _job_sweep(cfg, sets, Path(out), progress)
     traced, layout = split_keys(sets)
     _numeric(traced, cfg.source)
     first = {k: v[0] for k, v in traced.items()}
@@ -190,13 +247,16 @@ def sweep(
 
 
 def write(results: list[dict], out: str | Path) -> Path:
-    """One ``variant_NNN/summary.json`` per variant, ``sweep.json`` and ``sweep.csv``."""
+    """One ``variant_NNN/summary.json`` per variant, ``sweep.json`` and ``sweep.csv``.
+    (A job variant's folder already holds the job's own ``summary.json``; the sweep's
+    goes beside it as ``sweep_summary.json``.)"""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     for i, res in enumerate(results):
         folder = out / f"variant_{i:03d}"
         folder.mkdir(exist_ok=True)
-        io.atomic_write_text(folder / "summary.json", json.dumps(io.jsonable(res), indent=2))
+        name = "sweep_summary.json" if "job" in res else "summary.json"
+        io.atomic_write_text(folder / name, json.dumps(io.jsonable(res), indent=2))
     io.atomic_write_text(out / "sweep.json", json.dumps(io.jsonable(results), indent=2))
     keys = list(results[0]["values"]) if results else []
     scalars = [k for k, v in (results[0].items() if results else []) if isinstance(v, (int, float))]

@@ -47,6 +47,23 @@ def test_fill_tops_up_the_top_row_to_the_level():
     assert np.allclose(added[:, 1], 0.29)  # one spacing above the top row (0.27)
 
 
+def test_fill_moves_whole_rows_when_the_level_is_far_from_the_water_polygon():
+    """A level swept 50 mm below (or 55 mm above) the polygon's surface: whole rows go
+    (or come) first, then the partial row; the volume matches the level either way."""
+    x, w = two_basins(0.30, 0.20)
+    sea = BasinSpec(0.0, 0.4, 0.25, "sea")  # 50 mm = 2.5 rows below
+    har = BasinSpec(1.0, 1.4, 0.255, "harbour")  # 55 mm = 2.75 rows above
+    x2, u2, w2, changes = basins.fill_to_levels(x, np.zeros_like(x), w, (sea, har), D)
+    assert changes == (-50, 55)  # 0.05 m x 0.4 m / d^2 and 0.055 m x 0.4 m / d^2
+    lv = basins.levels(x2, w2, (sea, har))
+    assert lv == pytest.approx((0.25, 0.255), abs=0.5 * D * D / 0.4)
+    sea_z = x2[x2[:, 0] < 0.4, 1]
+    assert sea_z.max() == pytest.approx(0.25)  # rows 0.27, 0.29 gone, 0.25 halved
+    assert np.sum(np.isclose(sea_z, 0.25)) == 10
+    har_z = np.unique(x2[x2[:, 0] >= 1.0, 1].round(9))
+    assert np.allclose(np.diff(har_z), D)  # the new rows continue the lattice
+
+
 def test_plan_equalises_the_errors():
     x, w = two_basins(0.28, 0.22)  # sea -20 mm, harbour +20 mm: 2 x 20 particles apart
     moves = basins.plan(x, w, (SEA, HARBOUR), D * D)

@@ -179,6 +179,21 @@ def test_twin_calibration_recovers_truth(column, method):
     assert res.jacobian.shape == (10, 2) and np.all(np.isfinite(res.std_error))
 
 
+def test_twin_calibration_with_the_difference_jacobian(column):
+    """Gauss-Newton on the central-difference Jacobian (jacobian="fd") recovers the twin
+    truth too, and its Jacobian at the fit agrees with forward mode's (the column's
+    residuals are smooth in ln theta: a step of 1e-3 differs by its O(h^2) only)."""
+    _, scene = column
+    obs = twin_observations(scene)
+    res = cal.calibrate(scene, obs, max_iter=30, jacobian="fd", fd_step=1e-3)
+    np.testing.assert_allclose(res.values, [1.3, 0.7], rtol=0.02)
+    assert res.history[0]["misfit"] > 1e3 * res.misfit
+    exact = cal.calibrate(scene, obs, initial=res.values, max_iter=0)
+    np.testing.assert_allclose(res.jacobian, exact.jacobian, rtol=1e-3, atol=1e-6)
+    with pytest.raises(ConfigError, match="jacobian"):
+        cal.calibrate(scene, obs, method="lbfgs", jacobian="fd")
+
+
 @pytest.mark.slow
 def test_bounds_are_respected(column):
     _, scene = column

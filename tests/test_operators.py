@@ -81,6 +81,7 @@ laplacian = jax.jit(operators.laplacian)
 viscous = jax.jit(operators.viscous)
 gradient_symmetric = jax.jit(operators.gradient_symmetric)
 gradient_renormalised = jax.jit(operators.gradient_renormalised)
+gradient_difference = jax.jit(operators.gradient_difference)
 correction_matrix = jax.jit(operators.correction_matrix)
 shepard = jax.jit(operators.shepard)
 kernel_sum = jax.jit(operators.kernel_sum, static_argnums=3)
@@ -369,3 +370,28 @@ def test_uncorrected_forms_equal_corrected_at_uniform_porosity():
         rtol=1e-12,
         atol=1e-12,
     )
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_shifted_gradient_is_difference_form_plus_min_shift(dim):
+    """gradient_shifted = sum V_j (P_j - P^_i) grad W_ij with P^_i = min(P_i, min_j P_j):
+    on the jittered free block (where sum_j V_j grad W_ij is not zero) it is the
+    difference form plus (P_i - P^_i) sum_j V_j grad W_ij, every pair weight P_j - P^_i is
+    >= 0 (repulsive), and a constant pressure gives no force at all (the symmetric form
+    gives 2 P sum_j V_j grad W_ij there)."""
+    lat = lattice(dim, periodic=False)
+    n = lat.facts.n_fluid
+    p = jnp.asarray(np.random.default_rng(7 + dim).uniform(1e3, 2e3, n))
+    got = np.asarray(jax.jit(operators.gradient_shifted)(p, p, lat.vol, lat.pairs))
+    p_j = np.where(np.asarray(lat.pairs.valid), np.asarray(p)[np.asarray(lat.pairs.j)], np.inf)
+    p_hat = np.minimum(np.asarray(p), p_j.min(axis=1))
+    vol_j = np.asarray(lat.vol)[np.asarray(lat.pairs.j)]
+    sum_gw = np.sum(vol_j[..., None] * np.asarray(lat.pairs.gw), axis=1)
+    diff = np.asarray(gradient_difference(p, p, lat.vol, lat.pairs))
+    np.testing.assert_allclose(got, diff + (np.asarray(p) - p_hat)[:, None] * sum_gw, atol=1e-8)
+    assert np.all(np.where(np.asarray(lat.pairs.valid), p_j - p_hat[:, None], 0.0) >= 0.0)
+    flat = jnp.full((n,), 3.0e3)
+    assert (
+        float(jnp.max(jnp.abs(operators.gradient_shifted(flat, flat, lat.vol, lat.pairs)))) < 1e-9
+    )
+    assert float(jnp.max(jnp.abs(gradient_symmetric(flat, flat, lat.vol, lat.pairs)))) > 1e3

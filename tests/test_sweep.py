@@ -45,27 +45,24 @@ def test_parse_set():
         sweep.parse_set("porous[0].alpha_factor")
 
 
+def cli_sweep(config, sets, t_end, out) -> list[dict]:
+    """``porisph sweep CONFIG --set ... --t-end T --out OUT``; the rows of sweep.csv."""
+    args = ["sweep", str(config)]
+    for text in sets:
+        args += ["--set", text]
+    assert cli.main([*args, "--t-end", str(t_end), "--out", str(out), "--quiet"]) == 0
+    return list(csv.DictReader(open(out / "sweep.csv")))
+
+
 def test_cli_sweep_traced_and_layout(tmp_path, capsys):
     """Traced (vmapped) and layout (sequential) keys together: 2 x 2 variants."""
-    cfg = str(cases.config_path("forchheimer_column"))
     out = tmp_path / "sw"
-    rc = cli.main(
-        [
-            "sweep",
-            cfg,
-            "--set",
-            "porous[0].alpha_factor=0.5,2.0",
-            "--set",
-            "scene.dx=0.04,0.05",
-            "--t-end",
-            "0.02",
-            "--out",
-            str(out),
-            "--quiet",
-        ]
+    rows = cli_sweep(
+        cases.config_path("forchheimer_column"),
+        ["porous[0].alpha_factor=0.5,2.0", "scene.dx=0.04,0.05"],
+        0.02,
+        out,
     )
-    assert rc == 0
-    rows = list(csv.DictReader(open(out / "sweep.csv")))
     assert len(rows) == 4
     assert {r["scene.dx"] for r in rows} == {"0.04", "0.05"}
     for i in range(4):
@@ -89,3 +86,27 @@ def test_cli_sweep_bad_key(tmp_path, capsys):
     rc = cli.main(["sweep", cfg, "--set", "physics.nu=a,b", "--out", str(tmp_path)])
     assert rc == 2
     assert "physics.nu" in capsys.readouterr().err
+
+
+def test_sweep_of_a_caisson_runs_each_level_as_a_job(tmp_path):
+    """A scene with basins runs every variant as the job does (basins, gauges, piping,
+    the steady solver): one job folder and one sweep summary per variant, the combined
+    table with the exit-zone gradients; a larger level difference gives the steady
+    solver a larger exit gradient (Darcy: the gradient grows with the head drop)."""
+    out = tmp_path / "sweep"
+    rows = cli_sweep(cli.default_config(), ["basin[0].level=0.54,0.59"], 0.04, out)
+    assert [float(r["basin[0].level"]) for r in rows] == [0.54, 0.59]
+    for i, level in enumerate((0.54, 0.59)):
+        job = json.loads((out / f"variant_{i:03d}" / "summary.json").read_text())
+        assert job["basins"]["sea"]["target"] == level
+        assert (out / f"variant_{i:03d}" / "piping_gradient.png").exists()
+        swept = json.loads((out / f"variant_{i:03d}" / "sweep_summary.json").read_text())
+        assert swept["values"] == {"basin[0].level": level}
+    steady = [float(r["exit_mean_steady"]) for r in rows]
+    assert steady[1] > steady[0] > 0.0
+    assert all(np.isfinite(float(r["exit_mean_sph"])) for r in rows)
+
+
+def test_sweep_of_a_job_scene_needs_an_output_folder():
+    with pytest.raises(ConfigError, match="output folder"):
+        sweep.sweep(load_config(cli.default_config()), {"basin[0].level": [0.55]})

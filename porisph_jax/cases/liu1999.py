@@ -8,8 +8,10 @@ linearly interpolated from the column centres to the measured x positions.
 ``eta_rms_t<T>``: RMS over the measured points of eta_SPH - eta_measured [m] at each
 compared time T; ``eta_rms``: the largest of those with T >= ``judged_from`` (judged only
 at the issue's d = 5 mm: ``target_dx``; at other d reported); ``volume_drift`` of
-sum(m / rho_w). The experiment's gate took ~0.1 s to open, which the model (an
-instantaneous release) does not represent: early profiles lag (reference README).
+sum(m / rho_w). Each time is compared with the output frame nearest it (its offset is
+recorded; 0 where the time step divides it). The experiment's gate took ~0.1 s to open,
+which the model (an instantaneous release) does not represent: early profiles lag
+(reference README).
 """
 
 from __future__ import annotations
@@ -50,13 +52,14 @@ def run(cfg, dx=None, progress=True) -> dict:
     times = [float(t) for t in val["times"]]
     scene = build_scene(cfg)
     nf = scene.facts.n_fluid
-    frames = {}
+    frames, offsets = {}, {}
 
-    def probe(particles, stats):
+    def probe(particles, stats):  # the frame nearest each compared time
         t = float(particles.t)
         for tc in times:
-            if abs(t - tc) < 0.5 * cfg.scene.dt and tc not in frames:
+            if abs(t - tc) < offsets.get(tc, 0.5 * cfg.scene.output_every + 1e-9):
                 frames[tc] = eta_profile(np.asarray(particles.x[:nf]), cfg)
+                offsets[tc] = abs(t - tc)
 
     result = simulate_case(cfg, scene, probe, progress)
     metrics, profiles = {}, {}
@@ -65,7 +68,11 @@ def run(cfg, dx=None, progress=True) -> dict:
         centres, eta = frames[tc]
         diff = np.interp(ref[:, 0], centres, eta) - ref[:, 1]
         metrics[f"eta_rms_t{tc:.1f}"] = float(np.sqrt(np.mean(diff**2)))
-        profiles[f"{tc:.1f}"] = {"x": centres.tolist(), "eta": eta.tolist()}
+        profiles[f"{tc:.1f}"] = {
+            "x": centres.tolist(),
+            "eta": eta.tolist(),
+            "time_offset": offsets[tc],
+        }
     judged = [metrics[f"eta_rms_t{tc:.1f}"] for tc in times if tc >= float(val["judged_from"])]
     metrics["eta_rms"] = float(max(judged))
     volume = result.stats["volume"]
