@@ -97,7 +97,9 @@ def renormalised_pressure_gradient(grad, lmat, moment, interior):
     With ``pressure_gradient = "shifted"`` ``grad`` is the minimum-pressure form
     (``operators.gradient_shifted``) instead of the symmetric one: the porous column's
     head comes out right to 1.3 mm on average (d = 10 mm), but the caisson's gauges at
-    d = 10 mm read 7.0 mm RMS from the steady solver's (6.1 mm with the symmetric form).
+    d = 10 mm read 7.0 mm RMS from the steady solver's (6.1 mm with the symmetric form),
+    and water landing on fine sand (D50 = 0.1 mm, robustness case) blows up with it
+    (CFL 3.1 at step 338) where the symmetric form stays stable.
     """
     ok = interior & (jnp.linalg.det(lmat) > DET_MIN)
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
