@@ -462,12 +462,12 @@ def _std_error(jac: np.ndarray, misfit: float) -> np.ndarray:
     return np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
-def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history, res_fn=None):
+def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history, split=None):
     """Levenberg-Marquardt on z = ln theta; ``jac_fn(z) -> (r, J_z)`` (numpy).
 
-    ``res_fn(z) -> r``: where given, a trial point is judged by its residuals alone and
-    the Jacobian is taken only at accepted points (the difference Jacobian costs 2K
-    runs more than r)."""
+    ``split = (res_fn, jac_only)``, ``res_fn(z) -> r``, ``jac_only(z) -> J_z``: where
+    given, a trial point is judged by its residuals alone and only the Jacobian is taken
+    at accepted points (the difference Jacobian costs 2K runs more than r)."""
     z = np.clip(z0, lo, hi)
     r, jz = jac_fn(z)
     f = 0.5 * float(r @ r)
@@ -479,12 +479,12 @@ def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history, res_fn=None):
         damp = lam * np.diag(np.maximum(np.diag(h), 1e-12))
         dz = -np.linalg.solve(h + damp, g)
         z_new = np.clip(z + dz, lo, hi)
-        r_new, jz_new = jac_fn(z_new) if res_fn is None else (res_fn(z_new), None)
+        r_new, jz_new = jac_fn(z_new) if split is None else (split[0](z_new), None)
         evals += 1
         f_new = 0.5 * float(r_new @ r_new)
         if f_new < f:
             if jz_new is None:
-                jz_new = jac_fn(z_new)[1]
+                jz_new = split[1](z_new)
             it += 1
             step = float(np.max(np.abs(z_new - z)))
             z, r, jz, f_old, f = z_new, r_new, jz_new, f, f_new
@@ -579,14 +579,17 @@ def calibrate(
         holder["evals"] += 1
         return np.asarray(r)
 
+    def fd_jacobian(z):  # central differences in ln theta
+        cols = []
+        for k in range(len(z)):
+            step = np.zeros(len(z))
+            step[k] = fd_step
+            cols.append((res_fn(z + step) - res_fn(z - step)) / (2.0 * fd_step))
+        return np.stack(cols, axis=1)
+
     def jac_fn(z):
         if jacobian == "fd":
-            cols = []
-            for k in range(len(z)):
-                step = np.zeros(len(z))
-                step[k] = fd_step
-                cols.append((res_fn(z + step) - res_fn(z - step)) / (2.0 * fd_step))
-            return res_fn(z), np.stack(cols, axis=1)
+            return res_fn(z), fd_jacobian(z)
         (r, jz), m = dj.run(holder["model"], jac_of, jnp.asarray(z))
         holder["model"] = m
         holder["evals"] += 1
@@ -602,7 +605,7 @@ def calibrate(
             tol,
             t0,
             history,
-            res_fn if jacobian == "fd" else None,
+            (res_fn, fd_jacobian) if jacobian == "fd" else None,
         )
     else:
         z, converged, iters = _lbfgs(

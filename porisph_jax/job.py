@@ -353,3 +353,9 @@ def basin_summary(cfg: SceneConfig, control: basins.Controller) -> dict:
             "window_max_deviation": float(np.max(np.abs(window - b.level))),
         }
     return out
+
+
+def basin_level_error(summary_basins: dict) -> float:
+    """The larger |window mean - target| of the basins of a :func:`basin_summary` [m]."""
+    names = [k for k, v in summary_basins.items() if isinstance(v, dict)]
+    return max(abs(summary_basins[n]["window_mean"] - summary_basins[n]["target"]) for n in names)

@@ -158,12 +158,8 @@ def job_summary(summary: dict) -> dict:
     """The scalars of one job variant for the combined table: levels, gauges, exit zone
     (both solvers) and the verdict, beside the job's own ``summary.json`` entries."""
     row = {k: v for k, v in summary.items() if isinstance(v, (int, float, bool))}
-    basins = summary.get("basins") or {}
-    names = [k for k in basins if isinstance(basins[k], dict)]
-    if names:
-        row["level_error_max"] = max(
-            abs(basins[n]["window_mean"] - basins[n]["target"]) for n in names
-        )
+    if summary.get("basins"):
+        row["level_error_max"] = job.basin_level_error(summary["basins"])
     piping = summary.get("piping")
     if piping:
         zone = piping["exit_zone"]

@@ -25,9 +25,7 @@ def _metrics(summary: dict, tag: str) -> dict:
     names = [k for k in basins if isinstance(basins[k], dict)]
     zone = piping["exit_zone"]
     return {
-        f"level_error_{tag}": max(
-            abs(basins[n]["window_mean"] - basins[n]["target"]) for n in names
-        ),
+        f"level_error_{tag}": job.basin_level_error(basins),
         f"level_max_deviation_{tag}": max(basins[n]["window_max_deviation"] for n in names),
         f"gauge_rms_{tag}": piping["gauges"]["rms"],
         f"gauge_max_{tag}": piping["gauges"]["max"],
