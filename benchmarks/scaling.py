@@ -1,7 +1,7 @@
 """Scaling with particle count (issue 7): one step, one CG iteration, CG iterations per step.
 
     python benchmarks/scaling.py [--dx 0.01 0.00707 0.005 0.00354 0.0025] [--dtype float32]
-        [--steps 10] [--repeats 3] [--json benchmarks/results/scaling_2d.json]
+        [--steps 10] [--repeats 3] [--coarse-cell N] [--json benchmarks/results/scaling_2d.json]
 
 The 2D hydrostatic tank (1 m x 0.5 m of water) at each d (5.6k, 11k, 21k, 42k, 82k
 particles at the defaults; dt scaled with d). At each size, after a warm-up chunk of
@@ -15,6 +15,9 @@ particles at the defaults; dt scaled with d). At each size, after a warm-up chun
   fixed counts k1 < k2 do not work in float32: with rtol = 0, CG runs into round-off,
   breaks down to NaN and stops early, so t(k2) was not above t(k1).)
 - ``cg_iters``: median CG iterations per step of the timed chunks.
+
+``--coarse-cell N`` runs with ``numerics.coarse_cell = N`` (the two-level CG
+preconditioner of ``porisph_jax.ppe``; 0, the default, is Jacobi only).
 
 Slopes are least-squares fits of log(time) on log(N) (N = all SPH particles) and of
 log(CG iterations) on log(1/d). The 2-core machine is shared: the sizes are timed one
@@ -98,9 +101,11 @@ def main():
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--k", type=int, default=10, help="the fixed CG iteration count")
+    ap.add_argument("--coarse-cell", type=int, default=0, help="numerics.coarse_cell")
     ap.add_argument("--json", default="benchmarks/results/scaling_2d.json")
     args = ap.parse_args()
     cfg = cases.in_dtype(cases.load_case("hydrostatic"), args.dtype)
+    cfg = cfg.override({"numerics.coarse_cell": args.coarse_cell})
     job.enable_dtype(cfg)
     rows = []
     for dx in args.dx:
@@ -113,6 +118,7 @@ def main():
         "steps": args.steps,
         "repeats": args.repeats,
         "cg_fixed_iterations": args.k,
+        "coarse_cell": args.coarse_cell,
         "sizes": rows,
         "slope_step": slope(n, [r["step_ms"] for r in rows]),
         "slope_step_fixed_cg": slope(n, [r["step_fixed_cg_ms"] for r in rows]),

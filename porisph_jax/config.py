@@ -133,7 +133,9 @@ class NumericsSection:
     porous scenes the SPH pressure gradient divided by the lattice moment c
     ("lattice"), renormalised by the row's L_i^-1 ("renormalised",
     ``step.renormalised_pressure_gradient``), or the minimum-pressure form renormalised
-    ("shifted", ``operators.gradient_shifted``); no effect without porous media."""
+    ("shifted", ``operators.gradient_shifted``); no effect without porous media;
+    coarse_cell: the CG preconditioner's coarse cells in units of dx (0: Jacobi only;
+    N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -149,6 +151,7 @@ class NumericsSection:
     density_correction: bool = True
     surface_pressure: str = "surface"
     pressure_gradient: str = "lattice"
+    coarse_cell: int = 0
 
 
 @dataclass(frozen=True)
@@ -653,6 +656,9 @@ _NUMERICS_KEYS: dict[str, _Key] = {
         "choice",
         "the porous scenes' pressure-gradient correction",
         choices=("lattice", "renormalised", "shifted"),
+    ),
+    "coarse_cell": _Key(
+        "int", "the CG coarse-grid cell [in units of dx; 0: Jacobi only]", lo=0, hi=64
     ),
 }
 _BOX_KEY = {

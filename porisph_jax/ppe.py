@@ -20,14 +20,25 @@ its iteration count nor its residual, which we record every step, so ``pcg`` is 
 algorithm and stopping rule (|r| <= rtol |b|, Jacobi preconditioner, warm start) written
 out to return them, wrapped like JAX's in ``lax.custom_linear_solve(symmetric=True)`` so
 that derivatives are implicit (one more solve), not unrolled iterations.
+
+[beyond the thesis] ``numerics.coarse_cell = N`` adds a coarse-grid correction to the
+Jacobi preconditioner (``with_coarse``): the interior rows are aggregated into square
+cells of N d, and B r = D^-1 r + Z (Z^T M Z)^-1 Z^T r, Z the (R, nc) 0/1 aggregation
+(additive two-level Schwarz, e.g. Toselli & Widlund 2005, ch. 3). Jacobi removes the
+error of the short wavelengths only, so its CG needs a number of iterations that grows
+like 1/d; the coarse solve (a dense Cholesky factor of the nc x nc Galerkin matrix,
+formed once per step from the pairs) removes the long ones.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
+import jax.scipy.linalg
 from jax import lax
 
 from porisph_jax import operators
@@ -43,7 +54,9 @@ class System:
 
     coef: (R, K) c_ij for interior fluid pairs (0 elsewhere); j: (R, K) neighbours;
     diag: (R,) d_i (1 on Dirichlet rows); interior: (R,) bool unknown rows;
-    singular: () True when M has the constant null space.
+    singular: () True when M has the constant null space; agg: (R,) coarse cell of each
+    row (nc: none) and chol: (nc, nc) Cholesky factor of Z^T M Z, or None (Jacobi only;
+    ``with_coarse``).
     """
 
     coef: Array
@@ -51,6 +64,8 @@ class System:
     diag: Array
     interior: Array
     singular: bool = field(default=False, metadata=dict(static=True))
+    agg: Array | None = None
+    chol: Array | None = None
 
 
 def pair_coefficients(vol_rows, vol_all, pairs):
@@ -89,6 +104,58 @@ def dirichlet_rhs(vol_rows, vol_all, pairs, interior, is_fluid_nbr, p_dirichlet)
     dirichlet = jnp.concatenate([~interior, jnp.zeros((1,), bool)])[j]
     p_j = jnp.concatenate([p_dirichlet, jnp.zeros((1,), p_dirichlet.dtype)])[j]
     return jnp.where(interior, jnp.sum(jnp.where(dirichlet, c * p_j, 0.0), axis=1), 0.0)
+
+
+def aggregates(x_rows, interior, origin, cell: float, shape: tuple[int, ...]):
+    """(R,) coarse cell of each interior row, cells of size ``cell`` [m] on the grid of
+    ``shape`` cells from ``origin``; Dirichlet rows get prod(shape) (no cell)."""
+    cells = jnp.floor((x_rows - jnp.asarray(origin, x_rows.dtype)) / cell).astype(jnp.int32)
+    idx = jnp.clip(cells, 0, jnp.asarray(shape) - 1)
+    flat = jnp.ravel_multi_index(tuple(idx.T), shape, mode="clip")
+    return jnp.where(interior, flat, math.prod(shape))
+
+
+def coarse_matrix(system: System, agg, n_coarse: int):
+    """Z^T M Z (nc, nc): the Galerkin coarse operator of the aggregation ``agg`` (R,).
+
+    Formed from the pairs (M_ii = d_i, M_ij = -c_ij); Dirichlet rows (agg = nc) and
+    their pairs (c_ij = 0) drop out; a cell without interior rows gets 1 on the diagonal
+    so that the matrix stays positive definite.
+    """
+    a = jnp.zeros((n_coarse + 1, n_coarse + 1), system.diag.dtype)
+    a = a.at[agg[:, None], agg[system.j]].add(-system.coef)
+    a = a.at[agg, agg].add(system.diag)[:n_coarse, :n_coarse]
+    empty = jnp.diagonal(a) <= 0.0
+    return a + jnp.diag(jnp.where(empty, 1.0, 0.0).astype(a.dtype))
+
+
+def with_coarse(system: System, agg, n_coarse: int) -> System:
+    """The system with the coarse-grid correction of its preconditioner (module docstring).
+
+    The factor carries no derivative (the solution does not depend on it). Should it fail
+    (not finite: a coarse matrix that round-off left indefinite), ``preconditioner``
+    falls back to Jacobi for that solve.
+    """
+    chol = jnp.linalg.cholesky(lax.stop_gradient(coarse_matrix(system, agg, n_coarse)))
+    return dataclasses.replace(system, agg=agg, chol=chol)
+
+
+def preconditioner(system: System):
+    """``B(r)``: Jacobi D^-1 r, plus Z (Z^T M Z)^-1 Z^T r with a coarse factor."""
+    inv_diag = lax.stop_gradient(1.0 / system.diag)
+    if system.chol is None:
+        return lambda r: inv_diag * r
+    agg, chol = system.agg, lax.stop_gradient(system.chol)
+    n_coarse = chol.shape[0]
+    ok = jnp.all(jnp.isfinite(chol))
+    chol = jnp.where(ok, chol, jnp.eye(n_coarse, dtype=chol.dtype))
+
+    def apply(r):
+        rc = jax.ops.segment_sum(r, agg, n_coarse + 1)[:n_coarse]
+        ec = jnp.where(ok, jax.scipy.linalg.cho_solve((chol, True), rc), 0.0)
+        return inv_diag * r + jnp.concatenate([ec, jnp.zeros((1,), ec.dtype)])[agg]
+
+    return apply
 
 
 def matvec(system: System, p):
@@ -152,17 +219,19 @@ def _project(x, singular):
     return x - jnp.mean(x) if singular else x
 
 
-def pcg(mv, b, x0, inv_diag, rtol, maxiter: int, singular: bool = False):
-    """Jacobi-preconditioned CG (the algorithm of jax.scipy.sparse.linalg.cg).
+def pcg(mv, b, x0, precond, rtol, maxiter: int, singular: bool = False):
+    """Preconditioned CG (the algorithm of jax.scipy.sparse.linalg.cg).
 
-    Returns (x, (iterations, relative residual |b - M x| / |b|)).
+    ``precond``: the inverse diagonal (Jacobi) or a function r -> B r (symmetric
+    positive definite B). Returns (x, (iterations, relative residual |b - M x| / |b|)).
     """
+    apply = precond if callable(precond) else (lambda r: precond * r)
     b = _project(b, singular)
     bnorm2 = jnp.vdot(b, b)
     tol2 = rtol**2 * bnorm2
     x0 = _project(x0, singular)
     r0 = b - mv(x0)
-    z0 = inv_diag * r0
+    z0 = apply(r0)
     init = (x0, r0, z0, z0, jnp.vdot(r0, z0), jnp.vdot(r0, r0), jnp.zeros((), jnp.int32))
 
     def cond(state):
@@ -175,7 +244,7 @@ def pcg(mv, b, x0, inv_diag, rtol, maxiter: int, singular: bool = False):
         alpha = gamma / jnp.vdot(p, ap)
         x = x + alpha * p
         r = r - alpha * ap
-        z = inv_diag * r
+        z = apply(r)
         gamma_new = jnp.vdot(r, z)
         p = z + (gamma_new / gamma) * p
         return x, r, z, p, gamma_new, jnp.vdot(r, r), k + 1
@@ -210,11 +279,11 @@ def solve(system: System, b, x0, rtol, maxiter: int):
     start is :func:`warm_start`); the warm start x0 and the preconditioner carry no
     derivative (the solution does not depend on them).
     """
-    inv_diag = 1.0 / system.diag
+    precond = preconditioner(system)
     mv = lambda v: matvec(system, v)  # noqa: E731
 
     def _solve(matvec_fn, rhs):
         start = warm_start(x0, b, rhs)
-        return pcg(matvec_fn, rhs, start, inv_diag, rtol, maxiter, system.singular)
+        return pcg(matvec_fn, rhs, start, precond, rtol, maxiter, system.singular)
 
     return lax.custom_linear_solve(mv, b, solve=_solve, symmetric=True, has_aux=True)

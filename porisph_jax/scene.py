@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from dataclasses import dataclass
 
 import jax
@@ -86,6 +87,7 @@ log = logging.getLogger(__name__)
 
 WALL_LAYERS = 3  # wall depth in particle spacings (METHOD.md §6, thesis: three layers)
 MARGIN = 4  # free space around the particles in the neighbour box, in spacings
+MAX_COARSE_CELLS = 4096  # cells of the CG preconditioner's coarse grid (numerics.coarse_cell)
 _CHUNK = 1 << 17  # points per geometry query (bounds the (n, faces, D) temporaries)
 _LATTICE_TOL = 1e-9  # relative to d: inclusive lattice bounds and distance thresholds
 
@@ -668,7 +670,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         lo, hi = ps.x.min(axis=0), ps.x.max(axis=0)
         origin = lo - MARGIN * d
         box = (hi - lo) + 2 * MARGIN * d
-    return SceneFacts(
+    facts = SceneFacts(
         dim=cfg.scene.dim,
         n_fluid=ps.n_fluid,
         n_wall=ps.n_wall,
@@ -686,7 +688,28 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         pressure_gradient=cfg.numerics.pressure_gradient,
         skin=float(cfg.numerics.skin * d),
         cg_maxiter=int(cfg.numerics.cg_maxiter),
+        coarse_cell=int(cfg.numerics.coarse_cell),
     )
+    n_coarse = math.prod(facts.coarse_shape) if facts.coarse_cell else 0
+    if n_coarse > MAX_COARSE_CELLS:
+        raise ConfigError(
+            cfg.source,
+            "numerics.coarse_cell",
+            f"{cfg.numerics.coarse_cell} gives {n_coarse} coarse cells over the "
+            f"{' x '.join(f'{b:.3g}' for b in facts.box)} m box (at most "
+            f"{MAX_COARSE_CELLS}: the coarse matrix is factorised densely every step); "
+            f"use a coarse_cell of at least "
+            f"{_min_coarse_cell(facts.box, d)}, or 0 (Jacobi only)",
+        )
+    return facts
+
+
+def _min_coarse_cell(box, d: float) -> int:
+    """The smallest coarse_cell whose grid over ``box`` has at most MAX_COARSE_CELLS cells."""
+    n = 1
+    while math.prod(math.ceil(b / (n * d) - 1e-9) for b in box) > MAX_COARSE_CELLS:
+        n += 1
+    return n
 
 
 def materials(cfg: SceneConfig) -> Materials:

@@ -17,6 +17,7 @@ code is compiled and is passed as a static (hashable) argument.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import jax
@@ -69,6 +70,8 @@ class SceneFacts:
         minimum-pressure form ``operators.gradient_shifted`` times L_i^-1).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
+      coarse_cell: the CG preconditioner's coarse cells, in units of d (0: Jacobi
+        only; ``ppe.with_coarse``), on the grid ``coarse_shape`` over the box.
     """
 
     dim: int
@@ -88,6 +91,13 @@ class SceneFacts:
     pressure_gradient: str = "lattice"
     skin: float = 0.0
     cg_maxiter: int = 1000
+    coarse_cell: int = 0
+
+    @property
+    def coarse_shape(self) -> tuple[int, ...]:
+        """Cells of the coarse grid per dimension (``coarse_cell`` d each, over the box)."""
+        cell = self.coarse_cell * self.dx
+        return tuple(max(1, math.ceil(b / cell - 1e-9)) for b in self.box)
 
     @property
     def h(self) -> float:

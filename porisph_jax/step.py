@@ -9,6 +9,8 @@ thin-wall visibility (METHOD.md §8) without thin walls.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
@@ -232,6 +234,11 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         system = ppe.build_system(
             row_scale, vol_all, dpairs, interior, is_fluid_nbr, params.beta_n, singular
         )
+        if facts.coarse_cell and not singular:  # two-level preconditioner (ppe)
+            shape = facts.coarse_shape
+            cell = facts.coarse_cell * facts.dx
+            agg = ppe.aggregates(x_f, interior, facts.origin, cell, shape)
+            system = ppe.with_coarse(system, agg, math.prod(shape))
         b = -row_scale * (src - known)
         if facts.free_surface and facts.surface_offset:
             b = b + ppe.dirichlet_rhs(row_scale, vol_all, dpairs, interior, is_fluid_nbr, p_surface)

@@ -7,6 +7,7 @@ import pytest
 from porisph_jax.cases import load_case, reference_root
 from porisph_jax.cases.hydrostatic import surface_height
 from porisph_jax.cases.liu1999 import eta_profile, load_profile
+from porisph_jax.cases.thin_wall import column_top
 from porisph_jax.cases.water_clock import crossing, front_height, water_above
 from porisph_jax.scene import porous_spacing
 
@@ -72,3 +73,12 @@ def test_float32_variant_of_a_case_loosens_only_the_cg_tolerance():
     assert f32.scene.dtype == "float32" and f32.numerics.cg_rtol == F32_CG_RTOL
     assert f32.scene.dx == cfg.scene.dx and f32.fluid == cfg.fluid
     assert in_dtype(cfg, "float64") is cfg and in_dtype(cfg, None) is cfg
+
+
+def test_column_top_is_the_hydrostatic_depth_of_each_particle():
+    # two filled columns of different heights: every particle gets its own column's top
+    low, high = block(0.0, 0.1, 0.0, 0.2), block(0.1, 0.2, 0.0, 0.35)
+    x = np.concatenate([low, high])
+    top = column_top(x, D)
+    np.testing.assert_allclose(top[: len(low)], 0.2, atol=1e-12)
+    np.testing.assert_allclose(top[len(low) :], 0.35, atol=1e-12)

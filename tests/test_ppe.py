@@ -79,6 +79,7 @@ class Problem:
         self.vol_f = np.asarray(mass[:nf]) / 1000.0
         self.singular = not facts.has_walls and not facts.free_surface
         self.surface, self.system = _assemble(x, nbrs, jnp.asarray(mass), facts, self.singular)
+        self.x_rows = x[:nf]
         self.matrix = np.asarray(_dense(self.system))
         self.rng = rng
 
@@ -310,3 +311,58 @@ def test_solve_derivative_is_implicit_and_ignores_the_warm_start(tank):
     tangent = float(jax.jvp(lambda s: f(s, exact), (1.0,), (1.0,))[1])
     reference = float(jnp.sum(w * exact))  # d/dscale of w . M^-1 (scale b) at scale 1
     np.testing.assert_allclose([cold, warm, tangent], reference, rtol=1e-9)
+
+
+def _coarse(prob, cell_d):
+    """The tank's system with coarse cells of ``cell_d`` d (the tank's own grid)."""
+    x = prob.x_rows
+    shape = tuple(int(np.ceil(v / (cell_d * D))) + 1 for v in np.ptp(np.asarray(x), axis=0))
+    lo = tuple(float(v) for v in np.min(np.asarray(x), axis=0))
+    agg = ppe.aggregates(x, ~prob.surface, lo, cell_d * D, shape)
+    return ppe.with_coarse(prob.system, agg, int(np.prod(shape))), agg, int(np.prod(shape))
+
+
+def test_coarse_matrix_is_the_galerkin_product(tank):
+    # Z^T M Z against the dense operator: Z the 0/1 aggregation of the interior rows
+    system, agg, nc = _coarse(tank, 4)
+    z = np.zeros((tank.nf, nc))
+    inside = np.asarray(agg) < nc
+    z[np.flatnonzero(inside), np.asarray(agg)[inside]] = 1.0
+    galerkin = z.T @ tank.matrix @ z
+    empty = np.diag(galerkin) == 0.0
+    galerkin[empty, empty] = 1.0
+    coarse = np.asarray(ppe.coarse_matrix(tank.system, agg, nc))
+    np.testing.assert_allclose(coarse, galerkin, rtol=0, atol=1e-12 * np.max(np.abs(galerkin)))
+    assert np.all(np.asarray(agg)[np.asarray(tank.surface)] == nc)  # Dirichlet rows: no cell
+    # the preconditioner B = D^-1 + Z (Z^T M Z)^-1 Z^T, applied to unit vectors
+    apply = ppe.preconditioner(system)
+    b_mat = np.asarray(jax.vmap(apply)(jnp.eye(tank.nf, dtype=system.diag.dtype))).T
+    nonempty = ~empty
+    zc = z[:, nonempty]
+    expected = np.diag(1.0 / tank.matrix.diagonal()) + zc @ np.linalg.solve(
+        galerkin[np.ix_(nonempty, nonempty)], zc.T
+    )
+    np.testing.assert_allclose(b_mat, expected, rtol=0, atol=1e-9 * np.max(np.abs(expected)))
+
+
+def test_coarse_preconditioner_same_solution_fewer_iterations(tank):
+    b = tank.rhs()
+    exact = np.linalg.solve(tank.matrix, np.asarray(b))
+    system, _, _ = _coarse(tank, 2)
+    x0 = jnp.zeros_like(b)
+    iters = {}
+    for name, sys_ in (("jacobi", tank.system), ("two-level", system)):
+        x, (k, res) = ppe.solve(sys_, b, x0, 1e-10, 1000)
+        err = np.linalg.norm(np.asarray(x) - exact) / np.linalg.norm(exact)
+        assert float(res) <= 1e-10 and err <= 1e-7
+        iters[name] = int(k)
+    assert iters["two-level"] <= 0.75 * iters["jacobi"]
+
+
+def test_failed_coarse_factor_falls_back_to_jacobi(tank):
+    system, _, _ = _coarse(tank, 4)
+    broken = dataclasses.replace(system, chol=system.chol.at[0, 0].set(jnp.nan))
+    r = tank.rhs()
+    np.testing.assert_allclose(ppe.preconditioner(broken)(r), r / tank.system.diag, rtol=1e-14)
+    x, (k, res) = ppe.solve(broken, r, jnp.zeros_like(r), 1e-10, 1000)
+    assert float(res) <= 1e-10 and np.all(np.isfinite(np.asarray(x)))

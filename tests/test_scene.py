@@ -247,3 +247,20 @@ def test_float32_and_empty_fluid():
     inside = config([box((-0.02, 0.1), (-0.01, 0.2))], [tank((0, 0), (1, 1))])
     with pytest.raises(ConfigError, match=r"fluid\[0\].*100 %.*wall\[0\]"):
         build_scene(inside)
+
+
+def test_coarse_grid_of_the_preconditioner():
+    # numerics.coarse_cell = N: cells of N d over the neighbour box (ppe.with_coarse)
+    cfg = config([box((0, 0), (1.0, 0.5))], [tank((0, 0), (1.0, 0.6))], numerics={"coarse_cell": 8})
+    facts = build_scene(cfg).facts
+    cell = 8 * facts.dx
+    assert facts.coarse_shape == tuple(int(np.ceil(b / cell - 1e-9)) for b in facts.box)
+    assert all(
+        n * cell >= b > (n - 1) * cell for n, b in zip(facts.coarse_shape, facts.box, strict=True)
+    )
+    # a grid too fine to factorise densely is refused before compiling, with the fix
+    fine = config(
+        [box((0, 0), (1.0, 0.5))], [tank((0, 0), (1.0, 0.6))], numerics={"coarse_cell": 1}
+    )
+    with pytest.raises(ConfigError, match=r"numerics\.coarse_cell.*coarse cells.*at least \d+"):
+        build_scene(fine)

@@ -252,3 +252,26 @@ def test_renormalised_pressure_gradient_rows():
     assert np.allclose(got[0], np.linalg.solve(np.asarray(lmat[0]), [1.0, 2.0]))
     assert np.allclose(got[1:], np.asarray(grad[1:]) / 0.93)
     assert np.allclose(np.asarray(surface_moment(lmat, moment)), [0.85, 0.85, 0.93])
+
+
+def test_two_level_preconditioner_changes_the_iterations_not_the_step():
+    # numerics.coarse_cell (ppe.with_coarse) solves the same PPE: same step to the CG
+    # tolerance, in fewer iterations (a deeper tank than ``_scene``'s, 0.2 m x 0.3 m)
+    out = {}
+    for cell in (0, 3):
+        raw = {
+            "scene": {"name": "step", "dim": 2, "dx": D, "dt": 1e-3},
+            "numerics": {"coarse_cell": cell, "cg_rtol": 1e-12},
+            "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.3]}],
+            "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.36]}],
+        }
+        scene = build_scene(config.parse_config(raw))
+        assert scene.facts.coarse_cell == cell
+        new, _, stats = jax.jit(make_step(scene.facts))(
+            scene.particles, _nbrs(scene), scene.boundary, scene.params
+        )
+        out[cell] = (np.asarray(new.p), np.asarray(new.x), int(stats.cg_iters))
+    (p0, x0, it0), (p1, x1, it1) = out[0], out[3]
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-8 * np.abs(p0).max())
+    np.testing.assert_allclose(x1, x0, rtol=0, atol=1e-12)
+    assert it1 < it0

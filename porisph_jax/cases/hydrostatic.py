@@ -22,11 +22,17 @@ from porisph_jax.cases import record, simulate_case
 from porisph_jax.scene import build_scene
 
 
+def column_keys(x: np.ndarray, dx: float) -> np.ndarray:
+    """(n,) the index of each particle's occupied column of width d in every horizontal
+    direction (the columns numbered in sorted order)."""
+    horiz = np.floor(x[:, :-1] / dx).astype(int)
+    return np.unique(horiz, axis=0, return_inverse=True)[1].reshape(-1)
+
+
 def column_extremes(x: np.ndarray, dx: float, highest: bool = True) -> np.ndarray:
     """The highest (or lowest) particle's z in each occupied column of width d in every
-    horizontal direction, one value per column [m]."""
-    horiz = np.floor(x[:, :-1] / dx).astype(int)
-    keys = np.unique(horiz, axis=0, return_inverse=True)[1].reshape(-1)
+    horizontal direction, one value per column [m] (in ``column_keys`` order)."""
+    keys = column_keys(x, dx)
     out = np.full(keys.max() + 1, -np.inf if highest else np.inf)
     (np.maximum if highest else np.minimum).at(out, keys, x[:, -1])
     return out

@@ -15,7 +15,11 @@ Water at rest on the sides of a thin wall. Metrics:
 - ``pressure_rms``: per side, the RMS over its particles of P - rho g (H - z), H its
   volume level, over rho g H, time-averaged; the worst side is judged where a
   threshold is given. Also reported: each side's mean piezometric head
-  P / (rho g) + z (a level from the pressure).
+  P / (rho g) + z (a level from the pressure), and ``pressure_rms_local``: the same
+  RMS against the hydrostatic pressure below the particle's own column top,
+  P - rho g (eta - z), eta the highest particle of its column of width d plus d/2
+  (hydrostatic under the instantaneous surface: what is left of the pressure error
+  once the sloshing the surge leaves is taken out).
 """
 
 from __future__ import annotations
@@ -24,12 +28,18 @@ import numpy as np
 
 from porisph_jax import job
 from porisph_jax.cases import record, simulate_case
-from porisph_jax.cases.hydrostatic import surface_height
+from porisph_jax.cases.hydrostatic import column_extremes, column_keys, surface_height
 from porisph_jax.scene import build_scene
 
 
 def _in_range(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return (x[:, 0] >= lo) & (x[:, 0] < hi)
+
+
+def column_top(x: np.ndarray, d: float) -> np.ndarray:
+    """(n,) the surface above each particle: its column's highest z plus d/2 (columns of
+    width d, as ``hydrostatic.surface_height``)."""
+    return column_extremes(x, d)[column_keys(x, d)] + 0.5 * d
 
 
 def volume_levels(cfg, x: np.ndarray, water: np.ndarray, sides) -> list[float]:
@@ -53,27 +63,30 @@ def run(cfg, dx=None, progress=True) -> dict:
     water = np.asarray(scene.particles.mass[:nf]) / rho
     levels = volume_levels(cfg, x0, water, sides)
     start = cfg.scene.t_end - float(val["average_last"]) - 1e-9
-    tops, rms, heads = [], [], []
+    tops, rms, heads, local = [], [], [], []
 
     def probe(particles, stats):
         if stats is None or float(particles.t) < start:
             return
         x, p = np.asarray(particles.x[:nf]), np.asarray(particles.p[:nf])
-        t_row, r_row, h_row = [], [], []
+        t_row, r_row, h_row, l_row = [], [], [], []
         for (lo, hi), level in zip(sides, levels, strict=True):
             m = _in_range(x, lo, hi)
             t_row.append(surface_height(x[m], d))  # top particle + d/2
             err = p[m] - rho * g * (level - x[m, -1])
             r_row.append(np.sqrt(np.mean(err**2)) / (rho * g * level))
             h_row.append(float(np.mean(p[m] / (rho * g) + x[m, -1])))
+            err = p[m] - rho * g * (column_top(x[m], d) - x[m, -1])
+            l_row.append(np.sqrt(np.mean(err**2)) / (rho * g * level))
         tops.append(t_row)
         rms.append(r_row)
         heads.append(h_row)
+        local.append(l_row)
 
     result = simulate_case(cfg, scene, probe, progress)
     x_end = np.asarray(result.particles.x[:nf])
     wall_x = float(val["wall_x"])
-    top, err_rms, head = (np.mean(a, axis=0) for a in (tops, rms, heads))
+    top, err_rms, head, err_local = (np.mean(a, axis=0) for a in (tops, rms, heads, local))
     metrics = {
         "crossings": int(np.sum(result.stats["thin_crossings"])),
         "held": int(np.sum(result.stats["thin_held"])),
@@ -85,6 +98,7 @@ def run(cfg, dx=None, progress=True) -> dict:
         "head_levels": [float(v) for v in head],
         "pressure_rms": float(np.max(err_rms)),
         "pressure_rms_per_side": [float(v) for v in err_rms],
+        "pressure_rms_local": [float(v) for v in err_local],
         "volume_drift": float(
             abs(result.stats["volume"][-1] - result.stats["volume"][0]) / result.stats["volume"][0]
         ),
