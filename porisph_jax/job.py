@@ -23,8 +23,10 @@ from porisph_jax.scene import build_scene
 
 
 def enable_dtype(cfg: SceneConfig) -> None:
-    """Switch on 64-bit JAX when the config asks for float64 (before any array)."""
-    if cfg.scene.dtype == "float64":
+    """Switch on 64-bit JAX when the config asks for float64, or has a ``[piping]``
+    table, whose steady solver (``porisph_jax.seepage``) runs in float64 (before any
+    array). A float32 scene stays float32 with x64 on: its arrays carry their dtype."""
+    if cfg.scene.dtype == "float64" or cfg.piping is not None:
         jax.config.update("jax_enable_x64", True)
 
 

@@ -2,11 +2,14 @@
 and assessment; the channel length does not change the answer (slow)."""
 
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from porisph_jax import cli, job
+from porisph_jax.cases import config_path
 from porisph_jax.config import load_config
 
 
@@ -67,3 +70,21 @@ def test_channel_length_does_not_change_the_gauge_heads(tmp_path):
         f"{1e3 * np.sqrt(np.mean(diff**2)):.2f} mm"
     )
     assert diff.max() < 2e-3, diff
+
+
+def test_float32_caisson_job_runs_its_float64_steady_solver(tmp_path):
+    # a fresh process (x64 off, as for a user): the float32 SPH run and the float64
+    # steady solver of the same job (job.enable_dtype), without a traceback
+    text = config_path("caisson").read_text()
+    cfg_file = tmp_path / "case1_f32.toml"
+    cfg_file.write_text(text.replace('dtype = "float64"', 'dtype = "float32"'))
+    assert 'dtype = "float32"' in cfg_file.read_text()
+    out = tmp_path / "run"
+    args = ["run", str(cfg_file), "--t-end", "0.05", "--out", str(out), "--quiet"]
+    code = f"import sys; from porisph_jax import cli; sys.exit(cli.main({args!r}))"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["dtype"] == "float32" and summary["status"] == "finished"
+    assert np.all(np.isfinite(summary["piping"]["gauges"]["steady"]))
+    assert np.all(np.isfinite(summary["piping"]["gauges"]["sph"]))
