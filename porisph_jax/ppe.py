@@ -110,8 +110,7 @@ def aggregates(x_rows, interior, origin, cell: float, shape: tuple[int, ...]):
     """(R,) coarse cell of each interior row, cells of size ``cell`` [m] on the grid of
     ``shape`` cells from ``origin``; Dirichlet rows get prod(shape) (no cell)."""
     cells = jnp.floor((x_rows - jnp.asarray(origin, x_rows.dtype)) / cell).astype(jnp.int32)
-    idx = jnp.clip(cells, 0, jnp.asarray(shape) - 1)
-    flat = jnp.ravel_multi_index(tuple(idx.T), shape, mode="clip")
+    flat = jnp.ravel_multi_index(tuple(cells.T), shape, mode="clip")  # clipped into the grid
     return jnp.where(interior, flat, math.prod(shape))
 
 
@@ -125,8 +124,8 @@ def coarse_matrix(system: System, agg, n_coarse: int):
     a = jnp.zeros((n_coarse + 1, n_coarse + 1), system.diag.dtype)
     a = a.at[agg[:, None], agg[system.j]].add(-system.coef)
     a = a.at[agg, agg].add(system.diag)[:n_coarse, :n_coarse]
-    empty = jnp.diagonal(a) <= 0.0
-    return a + jnp.diag(jnp.where(empty, 1.0, 0.0).astype(a.dtype))
+    diag = jnp.arange(n_coarse)
+    return a.at[diag, diag].add(jnp.where(jnp.diagonal(a) <= 0.0, 1.0, 0.0).astype(a.dtype))
 
 
 def with_coarse(system: System, agg, n_coarse: int) -> System:
@@ -147,8 +146,7 @@ def preconditioner(system: System):
         return lambda r: inv_diag * r
     agg, chol = system.agg, lax.stop_gradient(system.chol)
     n_coarse = chol.shape[0]
-    ok = jnp.all(jnp.isfinite(chol))
-    chol = jnp.where(ok, chol, jnp.eye(n_coarse, dtype=chol.dtype))
+    ok = jnp.all(jnp.isfinite(chol))  # else Jacobi: the where drops the NaN solve
 
     def apply(r):
         rc = jax.ops.segment_sum(r, agg, n_coarse + 1)[:n_coarse]

@@ -61,7 +61,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 from dataclasses import dataclass
 
 import jax
@@ -690,7 +689,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         cg_maxiter=int(cfg.numerics.cg_maxiter),
         coarse_cell=int(cfg.numerics.coarse_cell),
     )
-    n_coarse = math.prod(facts.coarse_shape) if facts.coarse_cell else 0
+    n_coarse = facts.n_coarse
     if n_coarse > MAX_COARSE_CELLS:
         raise ConfigError(
             cfg.source,
@@ -699,15 +698,15 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
             f"{' x '.join(f'{b:.3g}' for b in facts.box)} m box (at most "
             f"{MAX_COARSE_CELLS}: the coarse matrix is factorised densely every step); "
             f"use a coarse_cell of at least "
-            f"{_min_coarse_cell(facts.box, d)}, or 0 (Jacobi only)",
+            f"{_min_coarse_cell(facts)}, or 0 (Jacobi only)",
         )
     return facts
 
 
-def _min_coarse_cell(box, d: float) -> int:
-    """The smallest coarse_cell whose grid over ``box`` has at most MAX_COARSE_CELLS cells."""
+def _min_coarse_cell(facts: SceneFacts) -> int:
+    """The smallest coarse_cell whose grid over the box has at most MAX_COARSE_CELLS cells."""
     n = 1
-    while math.prod(math.ceil(b / (n * d) - 1e-9) for b in box) > MAX_COARSE_CELLS:
+    while dataclasses.replace(facts, coarse_cell=n).n_coarse > MAX_COARSE_CELLS:
         n += 1
     return n
 

@@ -94,10 +94,19 @@ class SceneFacts:
     coarse_cell: int = 0
 
     @property
+    def coarse_size(self) -> float:
+        """Edge of a coarse cell [m]: ``coarse_cell`` d."""
+        return self.coarse_cell * self.dx
+
+    @property
     def coarse_shape(self) -> tuple[int, ...]:
         """Cells of the coarse grid per dimension (``coarse_cell`` d each, over the box)."""
-        cell = self.coarse_cell * self.dx
-        return tuple(max(1, math.ceil(b / cell - 1e-9)) for b in self.box)
+        return tuple(max(1, math.ceil(b / self.coarse_size - 1e-9)) for b in self.box)
+
+    @property
+    def n_coarse(self) -> int:
+        """Number of coarse cells (0: Jacobi only)."""
+        return math.prod(self.coarse_shape) if self.coarse_cell else 0
 
     @property
     def h(self) -> float:

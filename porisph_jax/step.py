@@ -9,8 +9,6 @@ thin-wall visibility (METHOD.md §8) without thin walls.
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 
@@ -235,10 +233,10 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             row_scale, vol_all, dpairs, interior, is_fluid_nbr, params.beta_n, singular
         )
         if facts.coarse_cell and not singular:  # two-level preconditioner (ppe)
-            shape = facts.coarse_shape
-            cell = facts.coarse_cell * facts.dx
-            agg = ppe.aggregates(x_f, interior, facts.origin, cell, shape)
-            system = ppe.with_coarse(system, agg, math.prod(shape))
+            agg = ppe.aggregates(
+                x_f, interior, facts.origin, facts.coarse_size, facts.coarse_shape
+            )
+            system = ppe.with_coarse(system, agg, facts.n_coarse)
         b = -row_scale * (src - known)
         if facts.free_surface and facts.surface_offset:
             b = b + ppe.dirichlet_rhs(row_scale, vol_all, dpairs, interior, is_fluid_nbr, p_surface)
