@@ -14,7 +14,8 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   marker_refine = 2 (porous markers per dx per axis),
                   adaptive_dt = false, cfl = 0.2, density_correction = true,
                   surface_pressure = "surface" (or "particle", the thesis' P = 0),
-                  pressure_gradient = "lattice" (or "renormalised" | "shifted": L^-1, porous)
+                  pressure_gradient = "lattice" (or "renormalised" | "shifted" |
+                  "interface": L^-1, porous), ppe_form = "thesis" (or "consistent")
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -133,7 +134,11 @@ class NumericsSection:
     porous scenes the SPH pressure gradient divided by the lattice moment c
     ("lattice"), renormalised by the row's L_i^-1 ("renormalised",
     ``step.renormalised_pressure_gradient``), or the minimum-pressure form renormalised
-    ("shifted", ``operators.gradient_shifted``); no effect without porous media;
+    ("shifted", ``operators.gradient_shifted``), or by where the row's support lies
+    ("interface", ``step.interface_pressure_gradient``); no effect without porous
+    media; ppe_form: the PPE of §5 as written ("thesis") or div(k grad P) with the body
+    force carried in the pairs ("consistent", ``ppe.consistent_source``), exact at rest
+    for any particle arrangement and porosity field;
     coarse_cell: the CG preconditioner's coarse cells in units of dx (0: Jacobi only;
     N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``)."""
 
@@ -151,6 +156,7 @@ class NumericsSection:
     density_correction: bool = True
     surface_pressure: str = "surface"
     pressure_gradient: str = "lattice"
+    ppe_form: str = "thesis"
     coarse_cell: int = 0
 
 
@@ -655,8 +661,9 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "pressure_gradient": _Key(
         "choice",
         "the porous scenes' pressure-gradient correction",
-        choices=("lattice", "renormalised", "shifted"),
+        choices=("lattice", "renormalised", "shifted", "interface"),
     ),
+    "ppe_form": _Key("choice", "the PPE discretisation", choices=("thesis", "consistent")),
     "coarse_cell": _Key(
         "int", "the CG coarse-grid cell [in units of dx; 0: Jacobi only]", lo=0, hi=64
     ),

@@ -68,15 +68,40 @@ class System:
     chol: Array | None = None
 
 
-def pair_coefficients(vol_rows, vol_all, pairs):
-    """c_ij = -2 V_i V_j F_ij >= 0 of every pair, shape (R, K) (module docstring)."""
-    return -2.0 * vol_rows[:, None] * operators.gather(vol_all, pairs) * pairs.f
+def pair_coefficients(vol_rows, vol_all, pairs, kpair=None):
+    """c_ij = -2 V_i V_j F_ij >= 0 of every pair, shape (R, K) (module docstring); times
+    the pair mobility k_ij (``pair_mobility``) when given."""
+    c = -2.0 * vol_rows[:, None] * operators.gather(vol_all, pairs) * pairs.f
+    return c if kpair is None else c * kpair
 
 
-def build_system(vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singular=False):
+def pair_mobility(k_rows, is_fluid_nbr, pairs):
+    """(R, K) k_ij of the variable-coefficient PPE (``numerics.ppe_form = "consistent"``):
+    the harmonic mean 2 k_i k_j / (k_i + k_j) of the rows' mobilities k = eps / Cr' for
+    fluid pairs (symmetric, so M stays symmetric), k_i for boundary pairs."""
+    k_pad = jnp.concatenate([k_rows, jnp.ones((1,), k_rows.dtype)])
+    k_j = k_pad[jnp.where(is_fluid_nbr, pairs.j, k_rows.shape[0])]
+    k_i = k_rows[:, None]
+    return jnp.where(is_fluid_nbr, 2.0 * k_i * k_j / (k_i + k_j), k_i)
+
+
+def force_term(vol_all, pairs, is_fluid_nbr, kpair, f_rows, rho):
+    """sum_{j fluid} 2 V_j F_ij k_ij rho f_ij . (x_i - x_j), f_ij = (f_i + f_j) / 2, (R,):
+    the known body-force part of the consistent PPE (``numerics.ppe_form``)."""
+    n = f_rows.shape[0]
+    f_pad = jnp.concatenate([f_rows, jnp.zeros((1,) + f_rows.shape[1:], f_rows.dtype)])
+    f_j = f_pad[jnp.where(is_fluid_nbr, pairs.j, n)]
+    carry = jnp.sum(0.5 * (f_rows[:, None, :] + f_j) * pairs.rij, axis=-1)
+    term = 2.0 * operators.gather(vol_all, pairs) * pairs.f * kpair * rho * carry
+    return jnp.sum(jnp.where(is_fluid_nbr & pairs.valid, term, 0.0), axis=1)
+
+
+def build_system(
+    vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singular=False, kpair=None
+):
     """Assemble c_ij and d_i (see module docstring). ``is_fluid_nbr``: (R, K) bool."""
     n_rows = vol_rows.shape[0]
-    c = pair_coefficients(vol_rows, vol_all, pairs)
+    c = pair_coefficients(vol_rows, vol_all, pairs, kpair)
     c_fluid = jnp.where(is_fluid_nbr, c, 0.0)
     c_wall = jnp.where(is_fluid_nbr, 0.0, c)
     diag = jnp.sum(c_fluid, axis=1) + beta_n * jnp.sum(c_wall, axis=1)
@@ -94,12 +119,12 @@ def build_system(vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singu
     )
 
 
-def dirichlet_rhs(vol_rows, vol_all, pairs, interior, is_fluid_nbr, p_dirichlet):
+def dirichlet_rhs(vol_rows, vol_all, pairs, interior, is_fluid_nbr, p_dirichlet, kpair=None):
     """sum_{j Dirichlet} c_ij P_j of the interior rows (0 on Dirichlet rows), shape (R,):
     the known part of the coupling to free-surface rows that hold P_j != 0, moved to the
     right-hand side (``pair_coefficients``, as in ``build_system``)."""
     n_rows = vol_rows.shape[0]
-    c = pair_coefficients(vol_rows, vol_all, pairs)
+    c = pair_coefficients(vol_rows, vol_all, pairs, kpair)
     j = jnp.where(is_fluid_nbr, pairs.j, n_rows)
     dirichlet = jnp.concatenate([~interior, jnp.zeros((1,), bool)])[j]
     p_j = jnp.concatenate([p_dirichlet, jnp.zeros((1,), p_dirichlet.dtype)])[j]
@@ -211,6 +236,30 @@ def source(div_star, ksum, cr, eps, rho, alpha_r, dt, ksum_ref, relax):
     rho_hat = eps * rho
     relaxation = jnp.where(relax, alpha_r * rho_hat * (ksum_ref - ksum) / dt**2, 0.0)
     return (cr / eps) * (rho / dt * div_star + relaxation)
+
+
+def consistent_source(div_dyn, ksum, eps, rho, alpha_r, dt, ksum_ref, relax):
+    """Right-hand side of the consistent PPE (``numerics.ppe_form = "consistent"``), (R,):
+
+        rho/dt <div UD'> + alpha_r rho_hat (s0 - sum_j V_j W_ij) / dt^2
+
+    [beyond the thesis] §5 multiplies the whole right-hand side by Cr'/eps (Cr' = Cr
+    times the implicit-drag factor) and leaves the Laplacian plain, so it solves
+    (eps/Cr') lap P where the corrector's divergence asks for div((eps/Cr') grad P):
+    the two differ by grad(eps/Cr') . grad P, which is rho g times the jump of eps/Cr'
+    across a material's surface. The consistent form solves
+
+        sum_j 2 V_j F_ij k_ij (P_i - P_j - rho f_ij . (x_i - x_j)) = rhs_i,
+
+    k_ij the pair mobility (``pair_mobility``), f = g + the viscous term (the body force
+    of the predictor, carried by ``force_term``), UD' = UD* - (eps dt / Cr') f. At rest
+    the hydrostatic pressure of any particle arrangement solves it exactly; a boundary
+    pair, whose P_j carries rho f_J already (``neumann_rhs``), contributes only
+    beta_N. ``relax`` as in :func:`source` (the caller leaves out the rows whose support
+    mixes lattices: ``step.mixed_lattice``).
+    """
+    relaxation = jnp.where(relax, alpha_r * eps * rho * (ksum_ref - ksum) / dt**2, 0.0)
+    return rho / dt * div_dyn + relaxation
 
 
 def _project(x, singular):

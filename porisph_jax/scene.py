@@ -688,6 +688,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         skin=float(cfg.numerics.skin * d),
         cg_maxiter=int(cfg.numerics.cg_maxiter),
         coarse_cell=int(cfg.numerics.coarse_cell),
+        ppe_form=cfg.numerics.ppe_form,
     )
     n_coarse = facts.n_coarse
     if n_coarse > MAX_COARSE_CELLS:

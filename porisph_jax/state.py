@@ -67,7 +67,9 @@ class SceneFacts:
       pressure_gradient: the pressure gradient of porous scenes: "lattice" (the
         symmetric form divided by the lattice moment c), "renormalised" (the symmetric
         form times L_i^-1, ``step.renormalised_pressure_gradient``) or "shifted" (the
-        minimum-pressure form ``operators.gradient_shifted`` times L_i^-1).
+        minimum-pressure form ``operators.gradient_shifted`` times L_i^-1) or
+        "interface" (by the row's support, ``step.interface_pressure_gradient``).
+      ppe_form: "thesis" (§5 as written) or "consistent" (``ppe.consistent_source``).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
       coarse_cell: the CG preconditioner's coarse cells, in units of d (0: Jacobi
@@ -92,6 +94,7 @@ class SceneFacts:
     skin: float = 0.0
     cg_maxiter: int = 1000
     coarse_cell: int = 0
+    ppe_form: str = "thesis"
 
     @property
     def coarse_size(self) -> float:

@@ -108,6 +108,47 @@ def renormalised_pressure_gradient(grad, lmat, moment, interior):
     return jnp.where(ok[:, None], solved, grad / moment[:, None])
 
 
+MIXED_VOLUME = 0.05  # a neighbour whose volume differs from the row's by more: mixed
+
+
+def mixed_lattice(vol_rows, vol_all, pairs):
+    """(R,) True for rows whose support mixes lattices: a neighbour (fluid or boundary)
+    whose volume differs from the row's own by more than MIXED_VOLUME (the porous
+    lattice, spacing d / eps0^(1/D), meeting open water or the wall lattice, spacing d).
+    There the kernel sum differs from the lattice's s0 and sum_j V_j grad W_ij is not
+    zero even with every particle on its initial lattice (``interface_pressure_gradient``,
+    ``ppe.consistent_source``)."""
+    v_j = operators.gather(vol_all, pairs)
+    off = jnp.abs(v_j / vol_rows[:, None] - 1.0) > MIXED_VOLUME
+    return jnp.any(pairs.valid & off, axis=1)
+
+
+def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixed, plain):
+    """``numerics.pressure_gradient = "interface"`` (porous scenes), shape (R, D):
+
+    * rows in open water whose support holds one lattice (``plain``): the symmetric
+      form ``grad_sym`` as such, the gradient of a scene without porous media;
+    * rows whose support mixes lattices (``mixed``): L_i^-1 times the minimum-pressure
+      form ``grad_min`` (``operators.gradient_shifted``);
+    * rows inside one porous lattice: L_i^-1 times the symmetric form
+      (:func:`renormalised_pressure_gradient`, as ``"renormalised"``).
+
+    [beyond the thesis] On its initial lattice a porous block in still water then holds
+    hydrostatic pressure without moving: the symmetric form's spurious part
+    2 P_i sum_j V_j grad W_ij vanishes on a uniform lattice but not where lattices
+    meet, and there it grows with the depth P_i (with ``"renormalised"`` the block's
+    head settles 7 mm high at d = 20 mm, 25 mm at d = 10 mm, and L_i^-1 amplifies the
+    same part below the free surface of open water: 13 mm low). The minimum-pressure
+    form keeps every pair repulsive (the pure difference form let the caisson's mound
+    blow up) with a spurious part that scales with the pressure change across one
+    support instead. Measured in ``docs/porous_interfaces.md``.
+    """
+    renorm_sym = renormalised_pressure_gradient(grad_sym, lmat, moment, interior)
+    renorm_min = renormalised_pressure_gradient(grad_min, lmat, moment, interior)
+    out = jnp.where(mixed[:, None], renorm_min, renorm_sym)
+    return jnp.where(plain[:, None], grad_sym, out)
+
+
 def surface_moment(lmat, moment):
     """(R,) tr L_i / D: with ``pressure_gradient = "renormalised"`` the divisor of the
     free-surface rows' difference gradient (instead of c; c where tr L_i / D <=
@@ -218,28 +259,49 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             relax = interior & ~near_surface
         else:
             relax = jnp.ones((nf,), bool)
-        src = ppe.source(div_star, ksum, cr_p, eps, rho, params.alpha_r, dt, ksum_ref, relax)
+        consistent = facts.ppe_form == "consistent" and not uncorrected
+        interface = facts.porous and facts.pressure_gradient == "interface"
+        if facts.porous and (consistent or interface):
+            mixed = mixed_lattice(vol_f, vol_all, pairs)
+        if consistent and facts.porous:
+            relax = relax & ~mixed  # s0 is not the kernel sum where lattices meet
+        if consistent:  # [beyond the thesis] div (k grad P) with the body-force carry
+            kpair = ppe.pair_mobility(eps / cr_p, is_fluid_nbr, pairs)
+            u_dyn = u_star - scale_p * accel  # UD* without the body force
+            u_dyn_all = with_walls(
+                u_dyn, lambda v, vol, mp, b: bc.wall_divergence_velocity(v, u_all, vol, mp, b)
+            )
+            div_dyn = operators.divergence(u_dyn, u_dyn_all, vol_all, dpairs)
+            src = ppe.consistent_source(
+                div_dyn, ksum, eps, rho, params.alpha_r, dt, ksum_ref, relax
+            )
+            src = src + ppe.force_term(vol_all, pairs, is_fluid_nbr, kpair, accel, rho)
+        else:
+            kpair = None
+            src = ppe.source(div_star, ksum, cr_p, eps, rho, params.alpha_r, dt, ksum_ref, relax)
         if facts.has_walls:
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
-            known = ppe.neumann_rhs(
-                vol_all, dpairs, is_fluid_nbr, _concat(jnp.zeros_like(u_f), f_marker, facts), rho
-            )
-            known = known - ppe.lagged_beta(p_f, vol_all, dpairs, is_fluid_nbr, params.beta_n)
+            lagged = ppe.lagged_beta(p_f, vol_all, dpairs, is_fluid_nbr, params.beta_n)
+            if consistent:  # the wall pairs carry the body force exactly: only beta_N is left
+                known = -(eps / cr_p) * lagged
+            else:
+                f_marker_all = _concat(jnp.zeros_like(u_f), f_marker, facts)
+                known = ppe.neumann_rhs(vol_all, dpairs, is_fluid_nbr, f_marker_all, rho) - lagged
         else:
             known = jnp.zeros_like(src)
         singular = not facts.has_walls and not facts.free_surface
         system = ppe.build_system(
-            row_scale, vol_all, dpairs, interior, is_fluid_nbr, params.beta_n, singular
+            row_scale, vol_all, dpairs, interior, is_fluid_nbr, params.beta_n, singular, kpair
         )
         if facts.coarse_cell and not singular:  # two-level preconditioner (ppe)
-            agg = ppe.aggregates(
-                x_f, interior, facts.origin, facts.coarse_size, facts.coarse_shape
-            )
+            agg = ppe.aggregates(x_f, interior, facts.origin, facts.coarse_size, facts.coarse_shape)
             system = ppe.with_coarse(system, agg, facts.n_coarse)
         b = -row_scale * (src - known)
         if facts.free_surface and facts.surface_offset:
-            b = b + ppe.dirichlet_rhs(row_scale, vol_all, dpairs, interior, is_fluid_nbr, p_surface)
+            b = b + ppe.dirichlet_rhs(
+                row_scale, vol_all, dpairs, interior, is_fluid_nbr, p_surface, kpair
+            )
         b = jnp.where(interior, b, p_surface)
         p_new, (iters, residual) = ppe.solve(
             system, b, jnp.where(interior, p_f, p_surface), params.cg_rtol, facts.cg_maxiter
@@ -277,7 +339,14 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             lmat = (
                 geometry.lmat if facts.free_surface else operators.correction_matrix(vol_all, pairs)
             )
-            grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
+            if interface:
+                plain = (eps >= 1.0) & ~mixed
+                grad_p = interface_pressure_gradient(
+                    grad_p, operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs),
+                    lmat, moment, interior, mixed, plain,
+                )  # fmt: skip
+            else:
+                grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
         elif facts.porous:
             grad_p = grad_p / moment[:, None]
         if facts.free_surface:
@@ -286,6 +355,8 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
                 grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs, p_pairs)
                 if facts.porous:
                     scale = surface_moment(lmat, moment) if renormalise else moment
+                    if interface:  # open water: unscaled, as without porous media
+                        scale = jnp.where(plain, 1.0, scale)
                     grad_s = grad_s / scale[:, None]
             grad_p = jnp.where(
                 surface[:, None], free_surface.mirrored_gradient(grad_s, geometry), grad_p

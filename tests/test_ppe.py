@@ -366,3 +366,64 @@ def test_failed_coarse_factor_falls_back_to_jacobi(tank):
     np.testing.assert_allclose(ppe.preconditioner(broken)(r), r / tank.system.diag, rtol=1e-14)
     x, (k, res) = ppe.solve(broken, r, jnp.zeros_like(r), 1e-10, 1000)
     assert float(res) <= 1e-10 and np.all(np.isfinite(np.asarray(x)))
+
+
+def _mobility(prob):
+    """Random row mobilities k in [0.3, 1] and their pair values (ppe.pair_mobility)."""
+    scene = _scene(False)
+    facts = scene.facts
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(jnp.asarray(scene.particles.x), scene.boundary, facts)
+    )
+    pairs = neighbors.fluid_pairs(scene.particles.x, nbrs, facts)
+    k = jnp.asarray(prob.rng.uniform(0.3, 1.0, prob.nf))
+    fluid = pairs.j < prob.nf
+    return scene, pairs, fluid, k, ppe.pair_mobility(k, fluid, pairs)
+
+
+def test_pair_mobility_is_the_harmonic_mean_and_the_rows_own_at_walls(tank):
+    _, pairs, fluid, k, kpair = _mobility(tank)
+    kp, kk, j, fl = (np.asarray(a) for a in (kpair, k, pairs.j, fluid))
+    rows, cols = np.nonzero(fl & np.asarray(pairs.valid))
+    want = 2 * kk[rows] * kk[j[rows, cols]] / (kk[rows] + kk[j[rows, cols]])
+    np.testing.assert_allclose(kp[rows, cols], want, rtol=1e-14)
+    rows, cols = np.nonzero(~fl & np.asarray(pairs.valid))
+    assert rows.size > 0
+    np.testing.assert_allclose(kp[rows, cols], kk[rows], rtol=1e-14)
+
+
+def test_consistent_form_holds_the_body_force_pressure_exactly():
+    """For P with grad P = rho f (f uniform) the consistent rows' pair sums
+    sum_j c_ij k_ij (P_i - P_j) equal -V_i times force_term, for any particle
+    arrangement and any mobilities: the pressure the body force needs is an exact
+    discrete solution (ppe.consistent_source)."""
+    scene = _scene(False)
+    facts = scene.facts
+    nf = facts.n_fluid
+    rng = np.random.default_rng(3)
+    x = np.asarray(scene.particles.x).copy()
+    x[:nf] += rng.uniform(-0.2, 0.2, (nf, 2)) * D
+    x = jnp.asarray(x)
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    pairs = neighbors.fluid_pairs(x, nbrs, facts)
+    vol = jnp.asarray(np.asarray(scene.particles.mass) / 1000.0 * rng.uniform(0.8, 1.2, x.shape[0]))
+    fluid = pairs.j < nf
+    kpair = ppe.pair_mobility(jnp.asarray(rng.uniform(0.3, 1.0, nf)), fluid, pairs)
+    interior = jnp.asarray(rng.uniform(size=nf) > 0.2)  # some Dirichlet rows
+    f = jnp.array([0.3, -9.81])
+    p = 1000.0 * (x[:nf] @ f)  # grad P = rho f
+    system = ppe.build_system(vol[:nf], vol, pairs, interior, fluid, 0.0, kpair=kpair)
+    lhs = ppe.matvec(system, jnp.where(interior, p, 0.0)) - ppe.dirichlet_rhs(
+        vol[:nf], vol, pairs, interior, fluid, p, kpair
+    )  # sum over all fluid pairs of c_ij k_ij (P_i - P_j) on the interior rows
+    term = ppe.force_term(vol, pairs, fluid, kpair, jnp.broadcast_to(f, (nf, 2)), 1000.0)
+    rows = np.asarray(interior)
+    scale = np.max(np.abs(np.asarray(lhs)[rows]))
+    assert scale > 1.0  # a non-trivial sum
+    np.testing.assert_allclose(
+        np.asarray(lhs)[rows], -np.asarray(vol[:nf] * term)[rows], atol=1e-10 * scale
+    )
+    dense = np.asarray(_dense(system))  # and the operator stays symmetric
+    np.testing.assert_allclose(dense, dense.T, atol=1e-12 * np.abs(dense).max())

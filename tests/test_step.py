@@ -275,3 +275,51 @@ def test_two_level_preconditioner_changes_the_iterations_not_the_step():
     np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-8 * np.abs(p0).max())
     np.testing.assert_allclose(x1, x0, rtol=0, atol=1e-12)
     assert it1 < it0
+
+
+def _frozen_head_error(ppe_form: str, pressure_gradient: str) -> tuple[float, float]:
+    """A porous block (eps0 = 0.498) under 0.3 m of still water on its initial lattice:
+    the pressure after 30 steps whose positions and velocities are reset each time (the
+    PPE's answer for this arrangement at rest, beta_N's lag converged; alpha_r = 0, the
+    relaxation left out). Returns the max |head - level| [m] over the fluid, and the
+    largest speed one step gives [m/s]."""
+    raw = {
+        "scene": {"name": "frozen", "dim": 2, "dx": D, "dt": 1e-3},
+        "numerics": {
+            "alpha_r": 0.0,
+            "ppe_form": ppe_form,
+            "pressure_gradient": pressure_gradient,
+            "surface_pressure": "particle",  # P = 0 on the top row (z = 0.29 m)
+        },
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.4]}],
+        "porous": [
+            {"shape": "box", "min": [0.2, 0.0], "max": [0.4, 0.12], "eps0": 0.498, "d50": 3.1e-3}
+        ],
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.3]}],
+    }
+    scene = build_scene(config.parse_config(raw))
+    nf = scene.facts.n_fluid
+    step = jax.jit(make_step(scene.facts))
+    nbrs, start = _nbrs(scene), scene.particles
+    particles = start
+    for _ in range(30):
+        new, _, _ = step(particles, nbrs, scene.boundary, scene.params)
+        particles = start.set(p=new.p)
+    x, p = np.asarray(start.x[:nf]), np.asarray(new.p[:nf])
+    head = p / (1000.0 * 9.81) + x[:, 1]
+    u = np.asarray(new.u[:nf])
+    return float(np.max(np.abs(head - 0.29))), float(np.max(np.abs(u)))
+
+
+def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure():
+    """ppe_form = "consistent" (ppe.consistent_source) is exact at rest where the
+    porous lattice meets open water and the walls; the thesis' form is not (its
+    (eps/Cr) lap P misses grad(eps/Cr) . grad P at the block's surface)."""
+    err, speed = _frozen_head_error("consistent", "interface")
+    assert err < 1e-6  # measured 3e-9 m
+    err_thesis, _ = _frozen_head_error("thesis", "renormalised")
+    assert err_thesis > 0.01  # measured 0.127 m
+    # the same exact pressure, pushed by the renormalised symmetric gradient at the
+    # block's surface: a spurious velocity (step.interface_pressure_gradient)
+    err_renorm, speed_renorm = _frozen_head_error("consistent", "renormalised")
+    assert err_renorm < 1e-6 and speed < 0.5 * speed_renorm  # 2.6 against 12.6 mm/s

@@ -24,6 +24,7 @@ from porisph_jax import cases
         "thin_wall_partition",
         "thin_wall_gap",
         "sheet_pile_column",
+        "porous_block_at_rest",
         "thin_wall_3d",
     ],
 )

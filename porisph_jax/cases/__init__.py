@@ -29,6 +29,7 @@ CASES = {
     "thin_wall_gap": "porisph_jax.cases.thin_wall",
     "thin_wall_3d": "porisph_jax.cases.thin_wall",
     "sheet_pile_column": "porisph_jax.cases.porous_column",
+    "porous_block_at_rest": "porisph_jax.cases.porous_column",
     "caisson": "porisph_jax.cases.caisson",
 }
 CONFIGS = {"caisson": "caisson_case1.toml"}  # cases whose config is a user config (configs/)

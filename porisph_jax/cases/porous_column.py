@@ -11,7 +11,10 @@ Metrics, over the frames of the last ``average_last`` seconds (time averages):
   step's max |div U|, and the water-volume drift sum(m / rho_w) over the run.
 With ``uncorrected = true`` in ``[validation]`` the case runs a second time with
 ``numerics.density_correction = false`` (the thesis' plain operators T2.38-T2.46) and
-reports the same metrics under ``metrics_uncorrected`` (reported, not judged).
+reports the same metrics under ``metrics_uncorrected`` (reported, not judged). With
+``thesis_numerics = true`` it also runs with ``numerics.ppe_form = "thesis"`` and
+``pressure_gradient = "renormalised"`` (the numerics the caisson used before
+``docs/porous_interfaces.md``) and reports ``metrics_thesis_numerics`` (not judged).
 """
 
 from __future__ import annotations
@@ -78,4 +81,11 @@ def run(cfg, dx=None, progress=True) -> dict:
         out["metrics_uncorrected"] = plain_metrics
         out["solver_uncorrected"] = job.stats_summary(plain_result, scene)
         out["wall_s_uncorrected"] = plain_result.wall_s
+    if val.get("thesis_numerics", False):
+        thesis = cfg.override(
+            {"numerics.ppe_form": "thesis", "numerics.pressure_gradient": "renormalised"}
+        )
+        _, thesis_result, thesis_metrics = measure(thesis, progress)
+        out["metrics_thesis_numerics"] = thesis_metrics
+        out["wall_s_thesis_numerics"] = thesis_result.wall_s
     return out
