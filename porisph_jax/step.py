@@ -81,8 +81,8 @@ def renormalised_pressure_gradient(grad, lmat, moment, interior):
     pressure gradient L_i^-1 grad, L_i = sum_j V_j (x_j - x_i) (x) grad W_ij over all the
     row's neighbours (fluid, wall, thin wall; ``operators.correction_matrix``); rows at a
     free surface or with det L_i <= DET_MIN keep grad / c (c: the lattice moment of
-    :func:`lattice_references`). Shape (R, D). See :func:`surface_moment` for the
-    free-surface rows.
+    :func:`lattice_references`). Shape (R, D), or (R, D, m) for m gradients at once.
+    See :func:`surface_moment` for the free-surface rows.
 
     [beyond the thesis] The lattice moment c is exact only inside a uniform lattice.
     Where the porous lattice (spacing d / eps0^(1/D)) meets open water or the wall
@@ -104,8 +104,10 @@ def renormalised_pressure_gradient(grad, lmat, moment, interior):
     ok = interior & (jnp.linalg.det(lmat) > DET_MIN)
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
     safe = jnp.where(ok[:, None, None], lmat, eye)
-    solved = jnp.linalg.solve(safe, grad[..., None])[..., 0]
-    return jnp.where(ok[:, None], solved, grad / moment[:, None])
+    rhs = grad if grad.ndim == 3 else grad[..., None]  # (R, D, m): m gradients at once
+    solved = jnp.linalg.solve(safe, rhs).reshape(grad.shape)
+    keep = ok.reshape((-1,) + (1,) * (grad.ndim - 1))
+    return jnp.where(keep, solved, grad / moment.reshape(keep.shape))
 
 
 MIXED_VOLUME = 0.05  # a neighbour whose volume differs from the row's by more: mixed
@@ -143,9 +145,12 @@ def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixe
     blow up) with a spurious part that scales with the pressure change across one
     support instead. Measured in ``docs/porous_interfaces.md``.
     """
-    renorm_sym = renormalised_pressure_gradient(grad_sym, lmat, moment, interior)
-    renorm_min = renormalised_pressure_gradient(grad_min, lmat, moment, interior)
-    out = jnp.where(mixed[:, None], renorm_min, renorm_sym)
+    # one solve with both right-hand sides: two concurrent LAPACK calls from XLA's
+    # threads hung a d = 5 mm caisson run (46,841 particles) in a futex wait
+    both = renormalised_pressure_gradient(
+        jnp.stack([grad_sym, grad_min], axis=-1), lmat, moment, interior
+    )
+    out = jnp.where(mixed[:, None], both[..., 1], both[..., 0])
     return jnp.where(plain[:, None], grad_sym, out)
 
 

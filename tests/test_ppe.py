@@ -252,16 +252,8 @@ def test_uncorrected_operator_is_symmetric_with_mass_row_scale(tank):
     # without the mass and density correction the Laplacian weight is
     # m_j (1/rho_hat_i + 1/rho_hat_j) (T2.39): rows scaled by m_i / rho_w = V_i eps_i
     # (``step``'s row_scale) make it symmetric, m_i m_j (1/rho_hat_i + 1/rho_hat_j)
-    scene = _scene(False)
+    scene, rng, x, pairs = _jittered(seed=5, amplitude=0.1)
     facts, nf = scene.facts, scene.facts.n_fluid
-    rng = np.random.default_rng(5)
-    x = np.asarray(scene.particles.x).copy()
-    x[:nf] += rng.uniform(-0.1, 0.1, (nf, 2)) * D
-    x = jnp.asarray(x)
-    nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts)
-    )
-    pairs = neighbors.fluid_pairs(x, nbrs, facts)
     eps = jnp.asarray(rng.uniform(0.4, 1.0, nf))
     eps_all = jnp.concatenate([eps, jnp.ones(facts.n_solid)])
     vol = scene.particles.mass / (1000.0 * eps_all)
@@ -368,14 +360,23 @@ def test_failed_coarse_factor_falls_back_to_jacobi(tank):
     assert float(res) <= 1e-10 and np.all(np.isfinite(np.asarray(x)))
 
 
+def _jittered(seed: int, amplitude: float):
+    """The tank scene with its fluid moved by up to ``amplitude`` d: (scene, rng, x, pairs)."""
+    scene = _scene(False)
+    facts, nf = scene.facts, scene.facts.n_fluid
+    rng = np.random.default_rng(seed)
+    x = np.asarray(scene.particles.x).copy()
+    x[:nf] += rng.uniform(-amplitude, amplitude, (nf, facts.dim)) * D
+    x = jnp.asarray(x)
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    return scene, rng, x, neighbors.fluid_pairs(x, nbrs, facts)
+
+
 def _mobility(prob):
     """Random row mobilities k in [0.3, 1] and their pair values (ppe.pair_mobility)."""
-    scene = _scene(False)
-    facts = scene.facts
-    nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(jnp.asarray(scene.particles.x), scene.boundary, facts)
-    )
-    pairs = neighbors.fluid_pairs(scene.particles.x, nbrs, facts)
+    scene, _, _, pairs = _jittered(seed=0, amplitude=0.0)
     k = jnp.asarray(prob.rng.uniform(0.3, 1.0, prob.nf))
     fluid = pairs.j < prob.nf
     return scene, pairs, fluid, k, ppe.pair_mobility(k, fluid, pairs)
@@ -397,17 +398,8 @@ def test_consistent_form_holds_the_body_force_pressure_exactly():
     sum_j c_ij k_ij (P_i - P_j) equal -V_i times force_term, for any particle
     arrangement and any mobilities: the pressure the body force needs is an exact
     discrete solution (ppe.consistent_source)."""
-    scene = _scene(False)
-    facts = scene.facts
-    nf = facts.n_fluid
-    rng = np.random.default_rng(3)
-    x = np.asarray(scene.particles.x).copy()
-    x[:nf] += rng.uniform(-0.2, 0.2, (nf, 2)) * D
-    x = jnp.asarray(x)
-    nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts)
-    )
-    pairs = neighbors.fluid_pairs(x, nbrs, facts)
+    scene, rng, x, pairs = _jittered(seed=3, amplitude=0.2)
+    nf = scene.facts.n_fluid
     vol = jnp.asarray(np.asarray(scene.particles.mass) / 1000.0 * rng.uniform(0.8, 1.2, x.shape[0]))
     fluid = pairs.j < nf
     kpair = ppe.pair_mobility(jnp.asarray(rng.uniform(0.3, 1.0, nf)), fluid, pairs)

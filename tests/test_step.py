@@ -252,6 +252,10 @@ def test_renormalised_pressure_gradient_rows():
     assert np.allclose(got[0], np.linalg.solve(np.asarray(lmat[0]), [1.0, 2.0]))
     assert np.allclose(got[1:], np.asarray(grad[1:]) / 0.93)
     assert np.allclose(np.asarray(surface_moment(lmat, moment)), [0.85, 0.85, 0.93])
+    # several gradients at once (R, D, m), as interface_pressure_gradient solves them
+    both = renormalised_pressure_gradient(jnp.stack([grad, 2 * grad], -1), lmat, moment, interior)
+    assert np.allclose(np.asarray(both[..., 0]), got)
+    assert np.allclose(np.asarray(both[..., 1]), 2 * got)
 
 
 def test_two_level_preconditioner_changes_the_iterations_not_the_step():
