@@ -178,15 +178,31 @@ def job_summary(summary: dict) -> dict:
 
 def _job_sweep(cfg: SceneConfig, sets: dict, out: Path, progress: bool) -> list[dict]:
     """Every variant (traced keys too) as a full job, one after another: the basins move
-    particles between chunks, which a vmapped rollout cannot."""
+    particles between chunks, which a vmapped rollout cannot. A variant that fails (a
+    ``simulate.SimulationError``: its job saved the last good state in its folder) is
+    recorded with ``status = "failed"`` and its error, and the sweep goes on."""
+    from porisph_jax.simulate import SimulationError
+
     results = []
     for i, values in enumerate(_product(sets)):
         variant_cfg = cfg.override(values)
         if progress:
             print(f"porisph sweep: variant {i}: {values}", flush=True)
-        summary = job.run_config(variant_cfg, out / f"variant_{i:03d}", progress=progress)
-        results.append({"values": values, **job_summary(summary), "job": summary})
+        try:
+            summary = job.run_config(variant_cfg, out / f"variant_{i:03d}", progress=progress)
+        except SimulationError as err:
+            print(f"porisph sweep: variant {i} failed: {err}", flush=True)
+            results.append({"values": values, "status": "failed", "error": str(err)})
+            continue
+        results.append(
+            {"values": values, "status": "finished", **job_summary(summary), "job": summary}
+        )
     return results
+
+
+def failed(results: list[dict]) -> list[int]:
+    """Indices of the variants whose job failed (``_job_sweep``)."""
+    return [i for i, r in enumerate(results) if r.get("status") == "failed"]
 
 
 def sweep(
@@ -255,10 +271,15 @@ def write(results: list[dict], out: str | Path) -> Path:
         io.atomic_write_text(folder / name, json.dumps(io.jsonable(res), indent=2))
     io.atomic_write_text(out / "sweep.json", json.dumps(io.jsonable(results), indent=2))
     keys = list(results[0]["values"]) if results else []
-    scalars = [k for k, v in (results[0].items() if results else []) if isinstance(v, (int, float))]
+    scalars = []  # over every variant: a failed one has none (an empty cell)
+    for res in results:
+        scalars += [k for k, v in res.items() if isinstance(v, (int, float)) and k not in scalars]
+    status = any("status" in r for r in results)
     with open(out / "sweep.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["variant", *keys, *scalars])
+        writer.writerow(["variant", *keys, *(["status"] if status else []), *scalars])
         for i, res in enumerate(results):
-            writer.writerow([i, *[res["values"][k] for k in keys], *[res[k] for k in scalars]])
+            state = [res.get("status", "")] if status else []
+            cells = [res.get(k, "") for k in scalars]
+            writer.writerow([i, *[res["values"][k] for k in keys], *state, *cells])
     return out / "sweep.csv"

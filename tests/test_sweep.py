@@ -110,3 +110,28 @@ def test_sweep_of_a_caisson_runs_each_level_as_a_job(tmp_path):
 def test_sweep_of_a_job_scene_needs_an_output_folder():
     with pytest.raises(ConfigError, match="output folder"):
         sweep.sweep(load_config(cli.default_config()), {"basin[0].level": [0.55]})
+
+
+def test_a_failed_job_variant_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch, capsys):
+    """A job variant that stops (simulate.SimulationError) does not end the sweep: the
+    other variants run, sweep.csv lists every variant with its status (the failed one's
+    cells empty), sweep.json keeps the error, and the command exits 1 naming it."""
+    from porisph_jax import job, simulate
+
+    def fake_run(cfg, out, progress=True, restart=None):
+        level = cfg.basin[0].level
+        if level > 0.58:
+            raise simulate.SimulationError(f"non-finite value at step 7 (level {level})")
+        return {"status": "finished", "n_fluid": 10, "wall_s": 1.5}
+
+    monkeypatch.setattr(job, "run_config", fake_run)
+    out = tmp_path / "sweep"
+    argv = ["sweep", str(cli.default_config()), "--set", "basin[0].level=0.55,0.59,0.56"]
+    assert cli.main([*argv, "--out", str(out), "--quiet"]) == 1
+    assert "variant(s) 1 failed" in capsys.readouterr().err
+    with open(out / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["status"] for r in rows] == ["finished", "failed", "finished"]
+    assert rows[0]["wall_s"] == "1.5" and rows[1]["wall_s"] == ""
+    saved = json.loads((out / "sweep.json").read_text())
+    assert "non-finite value at step 7" in saved[1]["error"]
