@@ -167,8 +167,8 @@ def _sweep(args) -> int:
         return 1
     table = sweep.write(results, out)
     print(f"porisph sweep: {len(results)} variant(s); table {table}")
-    if sweep.failed(results):
-        bad = ", ".join(str(i) for i in sweep.failed(results))
+    bad = ", ".join(str(i) for i in sweep.failed(results))
+    if bad:
         print(f"porisph: sweep variant(s) {bad} failed (see {table})", file=sys.stderr)
         return 1
     return 0

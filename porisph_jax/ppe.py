@@ -75,12 +75,19 @@ def pair_coefficients(vol_rows, vol_all, pairs, kpair=None):
     return c if kpair is None else c * kpair
 
 
+def _fluid_neighbours(values_rows, is_fluid_nbr, pairs, fill):
+    """(R, K, ...) the rows' ``values_rows`` at each pair's fluid neighbour j, ``fill``
+    at boundary neighbours (whose index is not a fluid row)."""
+    n = values_rows.shape[0]
+    pad = jnp.full((1,) + values_rows.shape[1:], fill, values_rows.dtype)
+    return jnp.concatenate([values_rows, pad])[jnp.where(is_fluid_nbr, pairs.j, n)]
+
+
 def pair_mobility(k_rows, is_fluid_nbr, pairs):
     """(R, K) k_ij of the variable-coefficient PPE (``numerics.ppe_form = "consistent"``):
     the harmonic mean 2 k_i k_j / (k_i + k_j) of the rows' mobilities k = eps / Cr' for
     fluid pairs (symmetric, so M stays symmetric), k_i for boundary pairs."""
-    k_pad = jnp.concatenate([k_rows, jnp.ones((1,), k_rows.dtype)])
-    k_j = k_pad[jnp.where(is_fluid_nbr, pairs.j, k_rows.shape[0])]
+    k_j = _fluid_neighbours(k_rows, is_fluid_nbr, pairs, 1.0)
     k_i = k_rows[:, None]
     return jnp.where(is_fluid_nbr, 2.0 * k_i * k_j / (k_i + k_j), k_i)
 
@@ -88,9 +95,7 @@ def pair_mobility(k_rows, is_fluid_nbr, pairs):
 def force_term(vol_all, pairs, is_fluid_nbr, kpair, f_rows, rho):
     """sum_{j fluid} 2 V_j F_ij k_ij rho f_ij . (x_i - x_j), f_ij = (f_i + f_j) / 2, (R,):
     the known body-force part of the consistent PPE (``numerics.ppe_form``)."""
-    n = f_rows.shape[0]
-    f_pad = jnp.concatenate([f_rows, jnp.zeros((1,) + f_rows.shape[1:], f_rows.dtype)])
-    f_j = f_pad[jnp.where(is_fluid_nbr, pairs.j, n)]
+    f_j = _fluid_neighbours(f_rows, is_fluid_nbr, pairs, 0.0)
     carry = jnp.sum(0.5 * (f_rows[:, None, :] + f_j) * pairs.rij, axis=-1)
     term = 2.0 * operators.gather(vol_all, pairs) * pairs.f * kpair * rho * carry
     return jnp.sum(jnp.where(is_fluid_nbr & pairs.valid, term, 0.0), axis=1)
@@ -100,14 +105,11 @@ def build_system(
     vol_rows, vol_all, pairs, interior, is_fluid_nbr, beta_n, singular=False, kpair=None
 ):
     """Assemble c_ij and d_i (see module docstring). ``is_fluid_nbr``: (R, K) bool."""
-    n_rows = vol_rows.shape[0]
     c = pair_coefficients(vol_rows, vol_all, pairs, kpair)
     c_fluid = jnp.where(is_fluid_nbr, c, 0.0)
     c_wall = jnp.where(is_fluid_nbr, 0.0, c)
     diag = jnp.sum(c_fluid, axis=1) + beta_n * jnp.sum(c_wall, axis=1)
-    j_interior = jnp.concatenate([interior, jnp.zeros((1,), bool)])[
-        jnp.where(is_fluid_nbr, pairs.j, n_rows)
-    ]
+    j_interior = _fluid_neighbours(interior, is_fluid_nbr, pairs, False)
     coef = jnp.where(interior[:, None] & j_interior, c_fluid, 0.0)
     diag = jnp.where(interior, diag, 1.0)
     return System(
@@ -123,11 +125,9 @@ def dirichlet_rhs(vol_rows, vol_all, pairs, interior, is_fluid_nbr, p_dirichlet,
     """sum_{j Dirichlet} c_ij P_j of the interior rows (0 on Dirichlet rows), shape (R,):
     the known part of the coupling to free-surface rows that hold P_j != 0, moved to the
     right-hand side (``pair_coefficients``, as in ``build_system``)."""
-    n_rows = vol_rows.shape[0]
     c = pair_coefficients(vol_rows, vol_all, pairs, kpair)
-    j = jnp.where(is_fluid_nbr, pairs.j, n_rows)
-    dirichlet = jnp.concatenate([~interior, jnp.zeros((1,), bool)])[j]
-    p_j = jnp.concatenate([p_dirichlet, jnp.zeros((1,), p_dirichlet.dtype)])[j]
+    dirichlet = _fluid_neighbours(~interior, is_fluid_nbr, pairs, False)
+    p_j = _fluid_neighbours(p_dirichlet, is_fluid_nbr, pairs, 0.0)
     return jnp.where(interior, jnp.sum(jnp.where(dirichlet, c * p_j, 0.0), axis=1), 0.0)
 
 

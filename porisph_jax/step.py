@@ -252,11 +252,14 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         else:
             p_surface = jnp.zeros((nf,), x.dtype)
 
-        # Stabilised PPE (§5) with the Neumann wall condition.
-        u_star_all = with_walls(
-            u_star, lambda v, vol, mp, b: bc.wall_divergence_velocity(v, u_all, vol, mp, b)
+        # Stabilised PPE (§5) with the Neumann wall condition. The consistent form
+        # (ppe.consistent_source) sees UD* without its body force, carried in the pairs.
+        consistent = facts.ppe_form == "consistent" and not uncorrected
+        u_div = u_star - scale_p * accel if consistent else u_star
+        u_div_all = with_walls(
+            u_div, lambda v, vol, mp, b: bc.wall_divergence_velocity(v, u_all, vol, mp, b)
         )
-        div_star = operators.divergence(u_star, u_star_all, vol_all, dpairs)
+        div_star = operators.divergence(u_div, u_div_all, vol_all, dpairs)
         ksum = operators.kernel_sum(vol_f, vol_all, dpairs, facts)
         if facts.free_surface:
             surf_all = _concat(surface, jnp.zeros((facts.n_solid,), bool), facts)
@@ -264,7 +267,6 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             relax = interior & ~near_surface
         else:
             relax = jnp.ones((nf,), bool)
-        consistent = facts.ppe_form == "consistent" and not uncorrected
         interface = facts.porous and facts.pressure_gradient == "interface"
         if facts.porous and (consistent or interface):
             mixed = mixed_lattice(vol_f, vol_all, pairs)
@@ -272,13 +274,8 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             relax = relax & ~mixed  # s0 is not the kernel sum where lattices meet
         if consistent:  # [beyond the thesis] div (k grad P) with the body-force carry
             kpair = ppe.pair_mobility(eps / cr_p, is_fluid_nbr, pairs)
-            u_dyn = u_star - scale_p * accel  # UD* without the body force
-            u_dyn_all = with_walls(
-                u_dyn, lambda v, vol, mp, b: bc.wall_divergence_velocity(v, u_all, vol, mp, b)
-            )
-            div_dyn = operators.divergence(u_dyn, u_dyn_all, vol_all, dpairs)
             src = ppe.consistent_source(
-                div_dyn, ksum, eps, rho, params.alpha_r, dt, ksum_ref, relax
+                div_star, ksum, eps, rho, params.alpha_r, dt, ksum_ref, relax
             )
             src = src + ppe.force_term(vol_all, pairs, is_fluid_nbr, kpair, accel, rho)
         else:

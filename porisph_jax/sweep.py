@@ -23,6 +23,7 @@ import csv
 import itertools
 import json
 import time
+from io import StringIO
 from pathlib import Path
 
 import jax
@@ -275,11 +276,12 @@ def write(results: list[dict], out: str | Path) -> Path:
     for res in results:
         scalars += [k for k, v in res.items() if isinstance(v, (int, float)) and k not in scalars]
     status = any("status" in r for r in results)
-    with open(out / "sweep.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["variant", *keys, *(["status"] if status else []), *scalars])
-        for i, res in enumerate(results):
-            state = [res.get("status", "")] if status else []
-            cells = [res.get(k, "") for k in scalars]
-            writer.writerow([i, *[res["values"][k] for k in keys], *state, *cells])
+    table = StringIO(newline="")
+    writer = csv.writer(table)
+    writer.writerow(["variant", *keys, *(["status"] if status else []), *scalars])
+    for i, res in enumerate(results):
+        state = [res.get("status", "")] if status else []
+        cells = [res.get(k, "") for k in scalars]
+        writer.writerow([i, *[res["values"][k] for k in keys], *state, *cells])
+    io.atomic_write_text(out / "sweep.csv", table.getvalue())  # like every output file
     return out / "sweep.csv"

@@ -63,6 +63,15 @@ def measure(cfg, progress=True):
     return scene, result, metrics
 
 
+VARIANTS = {  # [validation] switch -> the overrides of the variant it also runs
+    "uncorrected": {"numerics.density_correction": False},
+    "thesis_numerics": {
+        "numerics.ppe_form": "thesis",
+        "numerics.pressure_gradient": "renormalised",
+    },
+}
+
+
 def run(cfg, dx=None, progress=True) -> dict:
     cfg = job.with_resolution(cfg, dx)
     job.enable_dtype(cfg)
@@ -75,17 +84,10 @@ def run(cfg, dx=None, progress=True) -> dict:
     }
     checks = {k: metrics[k] <= thresholds[k] for k in thresholds}
     out = record(cfg, scene, result, metrics, thresholds, checks, job.stats_summary(result, scene))
-    if val.get("uncorrected", False):
-        plain = cfg.override({"numerics.density_correction": False})
-        _, plain_result, plain_metrics = measure(plain, progress)
-        out["metrics_uncorrected"] = plain_metrics
-        out["solver_uncorrected"] = job.stats_summary(plain_result, scene)
-        out["wall_s_uncorrected"] = plain_result.wall_s
-    if val.get("thesis_numerics", False):
-        thesis = cfg.override(
-            {"numerics.ppe_form": "thesis", "numerics.pressure_gradient": "renormalised"}
-        )
-        _, thesis_result, thesis_metrics = measure(thesis, progress)
-        out["metrics_thesis_numerics"] = thesis_metrics
-        out["wall_s_thesis_numerics"] = thesis_result.wall_s
+    for tag, overrides in VARIANTS.items():  # reported, not judged (module docstring)
+        if val.get(tag, False):
+            _, var_result, var_metrics = measure(cfg.override(overrides), progress)
+            out[f"metrics_{tag}"] = var_metrics
+            out[f"solver_{tag}"] = job.stats_summary(var_result, scene)
+            out[f"wall_s_{tag}"] = var_result.wall_s
     return out
