@@ -426,6 +426,7 @@ class CalibrationResult:
     wall_s: float
     converged: bool
     jacobian_kind: str = "forward"
+    stop_reason: str = ""
 
     def summary(self) -> dict:
         """A JSON-able record."""
@@ -446,6 +447,7 @@ class CalibrationResult:
             "evaluations": self.evaluations,
             "wall_s": self.wall_s,
             "converged": self.converged,
+            "stop_reason": self.stop_reason,
             "history": self.history,
         }
 
@@ -462,19 +464,33 @@ def _std_error(jac: np.ndarray, misfit: float) -> np.ndarray:
     return np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
-def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history, split=None):
+STOP_REASONS = {
+    "converged": "converged",
+    "no descent": "not converged: no damped step lowers the misfit (lambda > 1e8)",
+    "iteration cap": "not converged: iteration cap (max_iter)",
+    "evaluation cap": "not converged: evaluation cap (max_evaluations)",
+}
+
+
+def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history, split=None, max_evals=None):
     """Levenberg-Marquardt on z = ln theta; ``jac_fn(z) -> (r, J_z)`` (numpy).
 
     ``split = (res_fn, jac_only)``, ``res_fn(z) -> r``, ``jac_only(z) -> J_z``: where
     given, a trial point is judged by its residuals alone and only the Jacobian is taken
-    at accepted points (the difference Jacobian costs 2K runs more than r)."""
+    at accepted points (the difference Jacobian costs 2K runs more than r).
+    ``max_evals``: the most trial evaluations in all (refused steps count: each is a
+    run), None for no cap. Returns (z, r, J_z, evaluations, reason, iterations) with
+    reason a key of ``STOP_REASONS``."""
     z = np.clip(z0, lo, hi)
     r, jz = jac_fn(z)
     f = 0.5 * float(r @ r)
     history.append({"iteration": 0, "misfit": f, "values": np.exp(z).tolist(), "wall_s": 0.0})
-    lam, evals, converged = 1e-3, 1, False
+    lam, evals, reason = 1e-3, 1, "iteration cap"
     it = 0
     while it < max_iter:
+        if max_evals is not None and evals >= max_evals:
+            reason = "evaluation cap"
+            break
         g, h = jz.T @ r, jz.T @ jz
         damp = lam * np.diag(np.maximum(np.diag(h), 1e-12))
         dz = -np.linalg.solve(h + damp, g)
@@ -498,14 +514,14 @@ def _gauss_newton(jac_fn, z0, lo, hi, max_iter, tol, t0, history, split=None):
                 }
             )
             if step < tol or f_old - f <= tol * f_old:
-                converged = True
+                reason = "converged"
                 break
         else:
             lam *= 4.0
             if lam > 1e8:
-                converged = True  # no descent left at machine precision
+                reason = "no descent"
                 break
-    return z, r, jz, evals, converged, it
+    return z, r, jz, evals, reason, it
 
 
 def calibrate(
@@ -516,6 +532,7 @@ def calibrate(
     method: str = "gauss-newton",
     initial=None,
     max_iter: int = 20,
+    max_evaluations: int | None = None,
     tol: float = 1e-8,
     checkpoint: str = "chunk",
     jacobian: str = "forward",
@@ -528,7 +545,10 @@ def calibrate(
 
     initial: (K,) starting values (default: the scene's). Stops when a step changes no
     ln theta by more than ``tol``, the misfit decreases by less than ``tol`` of itself,
-    or after ``max_iter`` accepted iterations. Raises ``SimulationError`` for a rollout
+    or after ``max_iter`` accepted iterations, or ``max_evaluations`` model evaluations
+    (default 3 max_iter + 10; Gauss-Newton's refused trial steps count, each being a
+    run; L-BFGS-B's line-search evaluations likewise, its ``maxfun``); ``stop_reason``
+    says which (``STOP_REASONS``). Raises ``SimulationError`` for a rollout
     that goes non-finite; the neighbour buffer grows if it overflows.
     """
     if method not in METHODS:
@@ -537,6 +557,10 @@ def calibrate(
         raise ConfigError(
             obs.source, "jacobian", f"'forward', or 'fd' with gauss-newton; got {jacobian!r}"
         )
+    if max_evaluations is None:
+        max_evaluations = 3 * max_iter + 10
+    if max_evaluations < 1:
+        raise ConfigError(obs.source, "max_evaluations", f"an integer >= 1, got {max_evaluations}")
     t0 = time.perf_counter()
     model = build_model(scene, obs, keys, checkpoint)
     keys = model.keys
@@ -596,7 +620,7 @@ def calibrate(
         return np.asarray(r), np.asarray(jz)
 
     if method == "gauss-newton":
-        z, r, jz, _, converged, iters = _gauss_newton(
+        z, r, jz, _, reason, iters = _gauss_newton(
             jac_fn,
             np.log(theta0),
             lo,
@@ -606,10 +630,11 @@ def calibrate(
             t0,
             history,
             (res_fn, fd_jacobian) if jacobian == "fd" else None,
+            max_evaluations,
         )
     else:
-        z, converged, iters = _lbfgs(
-            holder, obs, np.log(theta0), lo, hi, max_iter, tol, t0, history
+        z, reason, iters = _lbfgs(
+            holder, obs, np.log(theta0), lo, hi, max_iter, tol, t0, history, max_evaluations
         )
         r, jz = jac_fn(z)
     theta = np.exp(z)
@@ -628,12 +653,13 @@ def calibrate(
         iterations=iters,
         evaluations=holder["evals"],
         wall_s=time.perf_counter() - t0,
-        converged=converged,
+        converged=reason == "converged",
         jacobian_kind=jacobian,
+        stop_reason=reason,
     )
 
 
-def _lbfgs(holder, obs, z0, lo, hi, max_iter, tol, t0, history):
+def _lbfgs(holder, obs, z0, lo, hi, max_iter, tol, t0, history, max_evals):
     """scipy L-BFGS-B on z = ln theta with the reverse-mode gradient."""
     from scipy.optimize import minimize
 
@@ -683,6 +709,10 @@ def _lbfgs(holder, obs, z0, lo, hi, max_iter, tol, t0, history):
         method="L-BFGS-B",
         bounds=bounds,
         callback=callback,
-        options={"maxiter": max_iter, "ftol": tol, "gtol": 1e-12},
+        options={"maxiter": max_iter, "maxfun": max_evals, "ftol": tol, "gtol": 1e-12},
     )
-    return np.asarray(res.x), bool(res.success), int(res.nit)
+    if res.success:
+        reason = "converged"
+    else:
+        reason = "evaluation cap" if res.nfev >= max_evals else "iteration cap"
+    return np.asarray(res.x), reason, int(res.nit)

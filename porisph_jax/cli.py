@@ -122,6 +122,7 @@ def _calibrate(args) -> int:
             keys,
             method=args.method,
             max_iter=args.max_iter,
+            max_evaluations=args.max_evaluations,
             checkpoint=args.checkpoint,
             jacobian=args.jacobian,
             fd_step=args.fd_step,
@@ -137,10 +138,11 @@ def _calibrate(args) -> int:
             f"{key}: {v['initial']:.6g} -> {v['fitted']:.6g} (std error {v['std_error']:.3g}, "
             f"dF/dtheta {v['dmisfit_dtheta']:.3g})"
         )
+    stop = "" if res.converged else f" ({calibrate.STOP_REASONS[res.stop_reason]})"
     print(
         f"porisph calibrate: misfit {res.history[0]['misfit']:.4g} -> {res.misfit:.4g} in "
-        f"{res.iterations} iterations ({res.evaluations} gradient evaluations, {res.method}), "
-        f"wall {res.wall_s:.1f} s{'' if res.converged else ' (not converged: iteration cap)'}"
+        f"{res.iterations} iterations ({res.evaluations} model evaluations, {res.method}), "
+        f"wall {res.wall_s:.1f} s{stop}"
     )
     return 0
 
@@ -212,6 +214,11 @@ def main(argv=None) -> int:
     cal.add_argument("--fit", help="comma-separated config keys to fit (default: the file's)")
     cal.add_argument("--method", choices=["gauss-newton", "lbfgs"], default="gauss-newton")
     cal.add_argument("--max-iter", type=int, default=20)
+    cal.add_argument(
+        "--max-evaluations",
+        type=int,
+        help="the most model runs in all, refused trial steps included (default 3 max-iter + 10)",
+    )
     cal.add_argument(
         "--jacobian",
         choices=["forward", "fd"],

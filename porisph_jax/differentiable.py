@@ -178,14 +178,13 @@ def _line_kernel(r, h: float, dim: int):
     return 2.0 / (3.0 * h) * jnp.where(q < 1.0, inner, outer)
 
 
-def _fluid_volumes(particles: Particles, nbrs, boundary, params: Params, facts: SceneFacts):
+def _fluid_volumes(particles: Particles, boundary, params: Params, facts: SceneFacts):
     """V_i = m_i / (eps_i rho) of the fluid at the particles' current positions."""
     nf = facts.n_fluid
     mass = particles.mass[:nf]
     if not facts.porous:
         return mass / params.rho
-    nb = neighbors.update(nbrs, particles.x, boundary, facts)
-    eps = scene_medium(particles.x, nb, boundary, params, facts).eps
+    eps = scene_medium(particles.x, boundary, params, facts).eps
     return mass / (eps * params.rho)
 
 
@@ -210,12 +209,12 @@ def _one_probe(probe: Probe, particles, vol, params: Params, facts: SceneFacts):
     return jnp.where(ok, jnp.sum(w * particles.p[:nf]) / jnp.where(ok, total, 1.0), 0.0)
 
 
-def measure(probes, particles, nbrs, boundary, params: Params, facts: SceneFacts):
+def measure(probes, particles, boundary, params: Params, facts: SceneFacts):
     """(P,) the probe values of a state (empty without probes)."""
     if not probes:
         return jnp.zeros((0,), particles.x.dtype)
     needs_vol = any(p.kind in ("level", "pressure") for p in probes)
-    vol = _fluid_volumes(particles, nbrs, boundary, params, facts) if needs_vol else None
+    vol = _fluid_volumes(particles, boundary, params, facts) if needs_vol else None
     return jnp.stack([_one_probe(p, particles, vol, params, facts) for p in probes])
 
 
@@ -269,7 +268,7 @@ def make_rollout(
             return (p, nb), stats
 
         carry, stats = lax.scan(body, carry, None, length=every)
-        return carry, (measure(probes, carry[0], carry[1], boundary, params, facts), stats)
+        return carry, (measure(probes, carry[0], boundary, params, facts), stats)
 
     if checkpoint != "none":
         chunk = jax.checkpoint(chunk)
@@ -278,7 +277,7 @@ def make_rollout(
         def outer(carry, _):
             return chunk(carry, boundary, params)
 
-        rec0 = measure(probes, particles0, nbrs0, boundary, params, facts)
+        rec0 = measure(probes, particles0, boundary, params, facts)
         (p, nb), (recs, stats) = lax.scan(outer, (particles0, nbrs0), None, length=n_records)
         records = jnp.concatenate([rec0[None], recs])
         return Rollout(particles=p, nbrs=nb, records=records, stats=stats)
@@ -335,9 +334,7 @@ def make_batched_rollout(
     if checkpoint not in CHECKPOINTS:
         raise ValueError(f"checkpoint '{checkpoint}': one of {', '.join(CHECKPOINTS)}")
     vstep = jax.vmap(make_step(facts, medium_fn, update_neighbors=False), (0, 0, None, 0))
-    vmeasure = jax.vmap(
-        lambda p, nb, par, b: measure(probes, p, nb, b, par, facts), (0, 0, 0, None)
-    )
+    vmeasure = jax.vmap(lambda p, par, b: measure(probes, p, b, par, facts), (0, 0, None))
     probes = tuple(probes)
 
     def one_step(carry, boundary, params_b):
@@ -355,7 +352,7 @@ def make_batched_rollout(
             lambda c, _: one_step(c, boundary, params_b), carry, None, length=every
         )
         nb = update_batch(p, nb, boundary, facts)
-        return (p, nb), (vmeasure(p, nb, params_b, boundary), stats)
+        return (p, nb), (vmeasure(p, params_b, boundary), stats)
 
     if checkpoint != "none":
         chunk = jax.checkpoint(chunk)
@@ -368,7 +365,7 @@ def make_batched_rollout(
         def outer(carry, _):
             return chunk(carry, boundary, params_b)
 
-        rec0 = vmeasure(carry[0], carry[1], params_b, boundary)
+        rec0 = vmeasure(carry[0], params_b, boundary)
         (p, nb), (recs, stats) = lax.scan(outer, carry, None, length=n_records)
         swap = lambda a: jnp.moveaxis(a, 2, 0)  # noqa: E731  (records, every, B) -> B first
         stats = jax.tree_util.tree_map(swap, stats)

@@ -13,6 +13,16 @@
   and likewise the head and the Darcy velocity. Markers see fluid only, through thin
   walls too (the marker sums of §2 ignore them), so a marker within a support of a sheet
   pile mixes the two sides.
+* [beyond the thesis] One-sided at a material's surface: a fluid particle is inside a
+  material where its material fraction chi >= 1/2 (``porosity.material_fraction``);
+  its gradient sums over the particles on its own side only (a boundary particle is on
+  the side of the fluid at its virtual marker), and the markers average the pore water
+  only. The head is continuous across the
+  surface but its gradient is not (hydrostatic, zero, in open water; the seepage
+  gradient in the soil), so a support that straddles the surface averages the two: at
+  the caisson's exit zone (Case 1, d = 10 mm) the two-sided estimate read 0.225 against
+  the steady solver's 0.330, the one-sided one 0.269, from the same particles. Both
+  sides are exact for a linear head (L^-1 renormalises over the pairs kept).
 * :class:`Recorder`: an observer of ``simulate.run`` that records the gauge heads after
   every chunk and averages the marker fields over the steady window ``t >=
   average_from`` (each chunk end one sample).
@@ -29,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import kernels, neighbors, operators
+from porisph_jax import kernels, marker_grid, neighbors, operators, porosity
 from porisph_jax.state import Scene
 from porisph_jax.step import scene_medium
 
@@ -53,6 +63,29 @@ def gauge_heads(points, x_f, head_f, vol_f, h: float, dim: int, walls=None):
     return jnp.where(total > 0.0, weight @ head_f / jnp.where(total > 0.0, total, 1.0), jnp.nan)
 
 
+def same_side(inside_all, pairs, n_fluid: int):
+    """(n_fluid, K) bool: neighbour j lies on row i's side of the material surface
+    (``inside_all``: (N,) bool over all particles), the one-sided support."""
+    return inside_all[pairs.j] == inside_all[:n_fluid, None]
+
+
+def inside_material(x, nbrs, boundary, facts, vol_f):
+    """(N,) bool: the particle is inside a porous material. Fluid: its material fraction
+    chi >= 1/2 (``porosity.material_fraction``); a boundary particle: the Shepard mean
+    of chi over the fluid at its virtual marker >= 1/2 (the fluid its pressure comes
+    from, §6)."""
+    nf = facts.n_fluid
+    chi = porosity.material_fraction(x[:nf], boundary.porous, facts)
+    parts = [chi]
+    if facts.has_walls:
+        mpairs = neighbors.marker_pairs(x, boundary, nbrs, facts)
+        pad = jnp.zeros((x.shape[0] - nf,), x.dtype)
+        parts.append(
+            operators.shepard(jnp.concatenate([chi, pad]), jnp.concatenate([vol_f, pad]), mpairs)
+        )
+    return jnp.concatenate(parts) >= 0.5
+
+
 def make_probe(scene: Scene, points, datum: float):
     """``probe(particles, nbrs) -> dict`` of jnp arrays: ``gauges`` (G,) heads [m];
     ``head`` (Np,), ``gradient`` (Np, 2) and ``velocity`` (Np, 2) on the porous markers.
@@ -67,21 +100,22 @@ def make_probe(scene: Scene, points, datum: float):
     @jax.jit
     def probe(particles, nbrs):
         x = particles.x
-        eps = scene_medium(x, nbrs, boundary, params, facts).eps
+        eps = scene_medium(x, boundary, params, facts).eps
         vol_f = particles.mass[:nf] / (eps * rho)
         vol_all = jnp.concatenate([vol_f, particles.mass[nf:] / rho])
         head_all = piezometric_head(particles.p, x[:, -1], rho, g, datum)
-        pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
-        grad = operators.gradient_renormalised(head_all[:nf], head_all, vol_all, pairs)
         out = {"gauges": gauge_heads(pts, x[:nf], head_all[:nf], vol_f, facts.h, facts.dim, walls)}
         if facts.porous:
-            ppairs = neighbors.porous_pairs(x, boundary, nbrs, facts)
-            n_other = x.shape[0] - nf  # marker rows see fluid only: zeros for the rest
-            vol_pad = jnp.concatenate([vol_f, jnp.zeros((n_other,), x.dtype)])
+            pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
+            inside = inside_material(x, nbrs, boundary, facts, vol_f)
+            pairs = neighbors.restrict(pairs, same_side(inside, pairs, nf))
+            grad = operators.gradient_renormalised(head_all[:nf], head_all, vol_all, pairs)
+            pore_water = jnp.where(inside[:nf], vol_f, 0.0)
 
             def to_markers(values):
-                rest = jnp.zeros((n_other,) + values.shape[1:], values.dtype)
-                return operators.shepard(jnp.concatenate([values, rest]), vol_pad, ppairs)
+                return marker_grid.shepard_to_markers(
+                    x[:nf], pore_water, values, boundary.porous.grid, facts.h, facts.dim
+                )
 
             out["head"] = to_markers(head_all[:nf])
             out["gradient"] = to_markers(grad)

@@ -2,19 +2,20 @@
 
 One jax-md Dense neighbour list serves the whole scene. Its point set is the union
 
-    [fluid | wall | thin wall | virtual markers of the boundary particles | porous markers]
+    [fluid | wall | thin wall | virtual markers of the boundary particles]
 
 and a custom mask keeps only the pairs some operator uses: a fluid row sees fluid and
-boundary particles (the SPH sums of METHOD.md §3), a marker row (virtual or porous) sees
-fluid only (the Shepard interpolation of §6, the porosity sums of §2), a boundary row sees
-nothing. Boundary particles and markers never move, so the skin test (``dr_threshold``)
-only fires when fluid has moved.
+boundary particles (the SPH sums of METHOD.md §3), a marker row sees fluid only (the
+Shepard interpolation of §6), a boundary row sees nothing. Boundary particles and
+markers never move, so the skin test (``dr_threshold``) only fires when fluid has
+moved. The porous markers are not in it: they sit on a lattice, where the kernel sums
+find them by index (``porisph_jax.marker_grid``).
 
 Thin walls (METHOD.md §8) act as a mask on the pairs, traced only when
 ``facts.thin``: a pair (row, j) is kept only if the segment between the two crosses no
 thin wall, except that a thin-wall particle is seen only through its own wall (and the
 marker of thin-wall particle j measures fluid i only if x_j–x_i crosses j's wall).
-Porous-marker pairs ignore thin walls.
+The porous-marker sums ignore thin walls.
 """
 
 from __future__ import annotations
@@ -70,8 +71,6 @@ def union_positions(x, boundary: Boundary, facts: SceneFacts):
     parts = [x]
     if facts.has_walls:
         parts.append(markers(x, boundary, facts))
-    if facts.porous:
-        parts.append(boundary.porous.x.astype(x.dtype))
     pts = jnp.concatenate(parts) if len(parts) > 1 else x
     return pts - origin
 
@@ -237,6 +236,21 @@ def pair_geometry(x_rows, idx, x_all, facts: SceneFacts, visible=None) -> Pairs:
     return Pairs(j=j, valid=valid, rij=rij, r=r, w=wij, gw=gw, f=f)
 
 
+def restrict(pairs: Pairs, keep) -> Pairs:
+    """The pairs with only those where ``keep`` (R, K) holds, the others zeroed like
+    padded pairs (a one-sided support, e.g. ``gauges``' in-material gradient)."""
+    valid = pairs.valid & keep
+    return Pairs(
+        j=pairs.j,
+        valid=valid,
+        rij=jnp.where(valid[..., None], pairs.rij, 0.0),
+        r=pairs.r,
+        w=jnp.where(valid, pairs.w, 0.0),
+        gw=jnp.where(valid[..., None], pairs.gw, 0.0),
+        f=jnp.where(valid, pairs.f, 0.0),
+    )
+
+
 def _needs_walls(boundary, facts: SceneFacts):
     if facts.thin and (boundary is None or boundary.thin is None):
         raise ValueError("a scene with thin walls needs its Boundary (with .thin) here")
@@ -269,10 +283,3 @@ def marker_pairs(x, boundary: Boundary, nbrs, facts: SceneFacts) -> Pairs:
     if _needs_walls(boundary, facts):
         visible = marker_visibility(x[facts.n_fluid :], boundary.thin, facts)
     return pair_geometry(markers(x, boundary, facts), idx, x, facts, visible)
-
-
-def porous_pairs(x, boundary: Boundary, nbrs, facts: SceneFacts) -> Pairs:
-    """Pairs of the porous-marker rows (neighbours: fluid only), METHOD.md §2."""
-    start = facts.n_particles + facts.n_solid
-    idx = _fluid_only(nbrs.idx[start:], facts, x.shape[0])
-    return pair_geometry(boundary.porous.x.astype(x.dtype), idx, x, facts)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from porisph_jax import kernels, operators
+from porisph_jax import kernels, marker_grid, operators
 from porisph_jax.state import Materials, Params, PorousMarkers, SceneFacts, _pytree
 
 Array = jax.Array
@@ -48,13 +48,13 @@ def open_water(n_fluid: int, dtype) -> Medium:
     return Medium(eps=one, cr=one, a=zero, b=zero)
 
 
-def marker_sums(ppairs, markers: PorousMarkers, materials: Materials, n_fluid: int):
-    """Scatter the marker kernel weights onto the fluid particles (§2).
+def marker_sums(x_f, markers: PorousMarkers, materials: Materials, facts: SceneFacts):
+    """The marker kernel weights summed at the fluid particles ``x_f`` (n_fluid, D) (§2).
 
     With w_ip = (1 - eps0_p) V_p W_ip (the solid volume of porous marker p seen by fluid
     i), returns (n_fluid, 7): sum w, the w-weighted sums of D50, alpha_const,
     alpha_mult, beta_const, beta_mult, and the wall sum Sw = sum over wall markers of
-    V_q W_iq. Padded pairs have W = 0 and add nothing.
+    V_q W_iq (``marker_grid.sums``: the markers are found on their lattice).
     """
     m = markers.material
     porous = 1.0 - markers.wall
@@ -71,9 +71,18 @@ def marker_sums(ppairs, markers: PorousMarkers, materials: Materials, n_fluid: i
     )
     solid = (1.0 - materials.eps0[m]) * markers.vol
     props = jnp.concatenate([solid[:, None] * props, (markers.wall * markers.vol)[:, None]], -1)
-    contrib = ppairs.w[..., None] * props[:, None, :]
-    out = jnp.zeros((n_fluid, props.shape[-1]), contrib.dtype)
-    return out.at[ppairs.j.reshape(-1)].add(contrib.reshape(-1, props.shape[-1]), mode="drop")
+    return marker_grid.sums(x_f, markers.grid, props, facts.h, facts.dim)
+
+
+def material_fraction(x_f, markers: PorousMarkers, facts: SceneFacts):
+    """chi_i = sum_p V_p W_ip / (s0 - Sw_i) over the porous markers, (n_fluid,) (§2's sum
+    without the solid fraction): 1 deep inside a material, 1/2 on its plane surface, 0
+    outside. ``chi >= 1/2`` is "inside a material" (the one-sided gradient of §9,
+    ``gauges``)."""
+    props = jnp.stack([(1.0 - markers.wall) * markers.vol, markers.wall * markers.vol], -1)
+    sums = marker_grid.sums(x_f, markers.grid, props, facts.h, facts.dim)
+    room = kernels.lattice_sum(facts.dim) - sums[:, 1]
+    return jnp.where(room > 1e-6, sums[:, 0] / jnp.where(room > 1e-6, room, 1.0), 0.0)
 
 
 def porosity(solid_sum, wall_sum, s0: float, eps_floor):
@@ -125,9 +134,9 @@ def coefficients(eps, sums, params: Params) -> Medium:
     return Medium(eps=eps, cr=cr, a=a, b=b)
 
 
-def medium(ppairs, markers, params: Params, facts: SceneFacts) -> Medium:
-    """The porous medium seen by every fluid particle this step (§1-2)."""
-    sums = marker_sums(ppairs, markers, params.materials, facts.n_fluid)
+def medium(x_f, markers, params: Params, facts: SceneFacts) -> Medium:
+    """The porous medium seen by the fluid particles at ``x_f`` this step (§1-2)."""
+    sums = marker_sums(x_f, markers, params.materials, facts)
     s0 = kernels.lattice_sum(facts.dim)
     eps = porosity(sums[:, 0], sums[:, 6], s0, jnp.min(params.materials.eps0))
     return coefficients(eps, sums, params)

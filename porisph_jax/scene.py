@@ -68,7 +68,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-from porisph_jax import basins, checks, geometry, kernels, neighbors, timestep
+from porisph_jax import basins, checks, geometry, kernels, marker_grid, neighbors, timestep
 from porisph_jax import boundary as bc
 from porisph_jax.config import ConfigError, FluidSpec, SceneConfig
 from porisph_jax.state import (
@@ -729,13 +729,16 @@ def materials(cfg: SceneConfig) -> Materials:
     )
 
 
-def porous_marker_state(ps: ParticleSet, spacing: float, dim: int, dtype) -> PorousMarkers:
-    """The porous markers as jnp arrays (``state.PorousMarkers``), volume spacing^D."""
+def porous_marker_state(ps: ParticleSet, spacing: float, facts: SceneFacts, dtype) -> PorousMarkers:
+    """The porous markers as jnp arrays (``state.PorousMarkers``), volume spacing^D,
+    with their lattice (``marker_grid.build``)."""
+    box = (facts.origin, facts.box) if facts.periodic else None
     return PorousMarkers(
         x=jnp.asarray(ps.porous_x, dtype),
-        vol=jnp.full(len(ps.porous_x), spacing**dim, dtype),
+        vol=jnp.full(len(ps.porous_x), spacing**facts.dim, dtype),
         material=jnp.asarray(ps.porous_material, jnp.int32),
         wall=jnp.asarray(ps.porous_wall, dtype),
+        grid=marker_grid.build(ps.porous_x, spacing, facts.h, box),
     )
 
 
@@ -775,7 +778,7 @@ def build_scene_with_notes(cfg: SceneConfig, check_dt: bool = True) -> tuple[Sce
         dist=jnp.asarray(ps.dist, dtype),
         slip=jnp.asarray(ps.slip, dtype),
         wet_sum=jnp.asarray(wet, dtype),
-        porous=porous_marker_state(ps, d / cfg.numerics.marker_refine, dim, dtype)
+        porous=porous_marker_state(ps, d / cfg.numerics.marker_refine, facts, dtype)
         if facts.porous
         else None,
         thin=jax.tree_util.tree_map(

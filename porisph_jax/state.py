@@ -156,6 +156,24 @@ class Particles(_Replace):
 
 @_pytree
 @dataclass(frozen=True)
+class MarkerGrid(_Replace):
+    """The porous markers' lattice (``porisph_jax.marker_grid``): cell (prod(shape),)
+    int32, the marker of each lattice cell (``n_markers`` for none); static: the lattice
+    point ``base`` of index 0 [m], its ``spacing`` [m], the index ``lo`` of cell 0 and
+    the grid ``shape``, ``periodic`` (indices wrap), the stencil ``offsets``."""
+
+    cell: Array
+    base: tuple = field(metadata={"static": True}, default=())
+    spacing: float = field(metadata={"static": True}, default=0.0)
+    lo: tuple = field(metadata={"static": True}, default=())
+    shape: tuple = field(metadata={"static": True}, default=())
+    periodic: bool = field(metadata={"static": True}, default=False)
+    offsets: tuple = field(metadata={"static": True}, default=())
+    n_markers: int = field(metadata={"static": True}, default=0)
+
+
+@_pytree
+@dataclass(frozen=True)
 class PorousMarkers(_Replace):
     """Fixed points filling the porous materials (METHOD.md §2), one per lattice cell.
 
@@ -163,13 +181,15 @@ class PorousMarkers(_Replace):
     int index into ``Materials``; wall: (Np,) 1.0 for a wall marker (a point of a wall
     solid next to a material, giving the wall sum Sw of §2), 0.0 for a porous marker.
     Markers are not SPH neighbours of anything: they define the porosity of the fluid
-    around them and host the piping diagnostics.
+    around them and host the piping diagnostics. grid: their lattice
+    (:class:`MarkerGrid`), through which the kernel sums find them.
     """
 
     x: Array
     vol: Array
     material: Array
     wall: Array
+    grid: MarkerGrid | None = None
 
 
 @_pytree

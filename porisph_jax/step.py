@@ -36,13 +36,12 @@ def eddy_viscosity(u_int_rows, u_int_all, vol_all, pairs, params: Params, facts:
     return (params.cs * 2.4 * facts.dx) ** 2 * s
 
 
-def scene_medium(x, nbrs, boundary: Boundary, params, facts) -> Medium:
+def scene_medium(x, boundary: Boundary, params, facts) -> Medium:
     """The medium of the fluid rows: open water, or the porous medium of §1-2."""
     nf = facts.n_fluid
     if not facts.porous:
         return open_water(nf, x.dtype)
-    ppairs = neighbors.porous_pairs(x, boundary, nbrs, facts)
-    return porosity.medium(ppairs, boundary.porous, params, facts)
+    return porosity.medium(x[:nf], boundary.porous, params, facts)
 
 
 def lattice_references(vol_f, facts: SceneFacts):
@@ -185,7 +184,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         pairs = neighbors.fluid_pairs(x, nbrs_new, facts, boundary)
         x_f, u_f, p_f = x[:nf], particles.u[:nf], particles.p[:nf]
         if medium_fn is None:
-            medium = scene_medium(x, nbrs_new, boundary, params, facts)
+            medium = scene_medium(x, boundary, params, facts)
         else:
             medium = medium_fn(x, pairs, facts)
         eps, cr = medium.eps, medium.cr

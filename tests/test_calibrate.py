@@ -192,6 +192,8 @@ def test_twin_calibration_with_the_difference_jacobian(column):
     np.testing.assert_allclose(res.jacobian, exact.jacobian, rtol=1e-3, atol=1e-6)
     with pytest.raises(ConfigError, match="jacobian"):
         cal.calibrate(scene, obs, method="lbfgs", jacobian="fd")
+    with pytest.raises(ConfigError, match="max_evaluations.*>= 1, got 0"):
+        cal.calibrate(scene, obs, max_evaluations=0)
 
 
 @pytest.mark.slow
@@ -296,3 +298,30 @@ def test_cli_calibrate_bad_input(tmp_path, capsys):
     obs.write_text('[[series]]\nkind = "level"\ntimes = [0.1]\n')
     assert cli.main(["calibrate", cfg, str(obs)]) == 2
     assert "series[0].values" in capsys.readouterr().err
+
+
+def _ascending(z):
+    """r(z) = z - 1 with the Jacobian's sign wrong: every Gauss-Newton step goes uphill."""
+    return z - 1.0, -np.ones((1, 1))
+
+
+def test_refused_steps_are_capped_and_reported():
+    """A model no damped step improves: Levenberg-Marquardt refuses every trial. With an
+    evaluation cap it stops at the cap (each refused trial is a run); without one, once
+    lambda passes 1e8; neither is reported as converged, and the point is unchanged."""
+    inf = np.array([np.inf])
+    args = (np.array([3.0]), -inf, inf, 20, 1e-8, 0.0)
+    z, _, _, evals, reason, it = cal._gauss_newton(_ascending, *args, [], None, 5)
+    assert (evals, reason, it) == (5, "evaluation cap", 0) and z[0] == 3.0
+    z, _, _, evals, reason, it = cal._gauss_newton(_ascending, *args, [])
+    assert reason == "no descent" and it == 0 and z[0] == 3.0
+    assert evals == 1 + int(np.ceil(np.log(1e8 / 1e-3) / np.log(4.0)))  # lambda *= 4 from 1e-3
+    assert set(cal.STOP_REASONS) == {"converged", "no descent", "iteration cap", "evaluation cap"}
+
+
+def test_a_well_posed_model_converges_and_says_so():
+    inf = np.array([np.inf])
+    z, _, _, evals, reason, it = cal._gauss_newton(
+        lambda z: (z - 1.0, np.ones((1, 1))), np.array([3.0]), -inf, inf, 20, 1e-8, 0.0, []
+    )
+    assert reason == "converged" and abs(z[0] - 1.0) < 1e-6 and evals == it + 1

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from porisph_jax import gauges, neighbors
+from porisph_jax import gauges, neighbors, operators
 from porisph_jax.config import parse_config
 from porisph_jax.scene import build_scene
 from porisph_jax.state import ThinWalls
@@ -88,3 +88,42 @@ def test_marker_gradient_and_head_are_exact_for_a_linear_head():
     # a gauge between lattice points: the same centroid offset, at most |grad phi| d / 2
     bound = np.linalg.norm(slope) * 0.01
     assert out["gauges"][0] == pytest.approx(0.3 + np.array([0.2, 0.1]) @ slope, abs=bound)
+
+
+def test_marker_gradient_is_one_sided_at_the_material_surface():
+    """A head linear in the material (z < 0.16) and with another slope in the open water
+    above it, continuous at the surface (the seepage head under still water): every
+    marker, those within a support of the surface too, gets the material's gradient to
+    round-off. The two-sided estimate (all fluid neighbours) mixes the slopes there."""
+    jax.config.update("jax_enable_x64", True)
+    scene = build_scene(parse_config(PORE))
+    facts = scene.facts
+    x = np.asarray(scene.particles.x)
+    slope, above = np.array([0.07, -0.03]), np.array([0.07, 0.0])
+    top = 0.16
+    phi = 0.4 + np.where(x[:, 1] < top, x @ slope, x @ above + top * (slope - above)[1])
+    part = scene.particles.set(p=jnp.asarray(RHO * G * (phi - x[:, 1])))
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(part.x, scene.boundary, facts)
+    )
+    out = jax.tree_util.tree_map(
+        np.asarray, gauges.make_probe(scene, [[0.2, 0.1]], 0.1)(part, nbrs)
+    )
+    porous = np.asarray(scene.boundary.porous.wall) == 0.0
+    px = np.asarray(scene.boundary.porous.x)
+    seen = porous & (np.abs(out["head"]) > 0)
+    near = seen & (px[:, 1] > top - 2.4 * facts.h)  # markers whose support holds open water
+    assert seen.sum() > 0.99 * porous.sum() and near.sum() > 20
+    assert np.allclose(out["gradient"][seen], slope, atol=1e-9)
+    # the two-sided particle gradient below the surface: off by a share of the jump
+    pairs = neighbors.fluid_pairs(part.x, nbrs, facts, scene.boundary)
+    nf = facts.n_fluid
+    vol = np.asarray(part.mass) / RHO  # volumes: the share of the jump is what matters
+    vol[:nf] /= np.where(x[:nf, 1] < top, 0.5, 1.0)
+    head = jnp.asarray(phi)
+    two_sided = np.asarray(
+        operators.gradient_renormalised(head[:nf], head, jnp.asarray(vol), pairs)
+    )
+    rows = (x[:nf, 1] < top) & (x[:nf, 1] > top - facts.h)
+    assert rows.sum() > 5
+    assert np.abs(two_sided[rows, 1] - slope[1]).min() > 0.005

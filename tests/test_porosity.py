@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from porisph_jax import config, neighbors, porosity
+from porisph_jax import config, porosity
 from porisph_jax.cases.forchheimer_column import coefficients as reference_coefficients
 from porisph_jax.scene import build_scene
 from porisph_jax.step import scene_medium
@@ -32,12 +32,7 @@ def _scene(porous, *, width=0.2, height=0.3, fluid_top=0.3, walls=True, extra=No
 
 
 def _medium(scene):
-    facts = scene.facts
-    x = scene.particles.x
-    nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts)
-    )
-    return scene_medium(x, nbrs, scene.boundary, scene.params, facts)
+    return scene_medium(scene.particles.x, scene.boundary, scene.params, scene.facts)
 
 
 SUPPORT = 2.4 * D
@@ -65,6 +60,22 @@ def test_porosity_is_one_in_open_water_and_eps0_deep_inside(layered):
     assert eps.min() >= 0.4 - 1e-12 and eps.max() <= 1.0
 
 
+def test_material_fraction_is_one_inside_a_half_at_the_surface_and_zero_outside(layered):
+    # chi = sum_p V_p W_ip / (s0 - Sw): the marker-volume share of the support, with
+    # the wall normalisation, so it is 1 next to the floor and the side walls as well
+    scene, _ = layered
+    facts = scene.facts
+    x = scene.particles.x
+    chi = np.asarray(porosity.material_fraction(x[: facts.n_fluid], scene.boundary.porous, facts))
+    z = np.asarray(x[: facts.n_fluid, 1])
+    deep, above = z < 0.15 - SUPPORT, z > 0.15 + SUPPORT
+    np.testing.assert_allclose(chi[deep], 1.0, atol=5e-3)
+    assert np.all(chi[above] == 0.0)
+    # the first fluid row on either side of the surface: chi straddles 1/2
+    assert np.all(chi[(z < 0.15) & (z > 0.15 - 0.5 * D / 0.4**0.5)] > 0.5)
+    assert np.all(chi[(z > 0.15) & (z < 0.15 + 0.5 * D)] < 0.5)
+
+
 def test_porosity_next_to_a_wall_is_eps0(layered):
     # the 1 - Sw normalisation (§2): particles within a support of the side walls and of
     # the floor, deep inside the material, still get eps0
@@ -84,12 +95,8 @@ def test_without_the_wall_normalisation_the_wall_layer_would_be_wrong(layered):
     scene, _ = layered
     facts = scene.facts
     x = scene.particles.x
-    nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts)
-    )
-    ppairs = neighbors.porous_pairs(x, scene.boundary, nbrs, facts)
     sums = porosity.marker_sums(
-        ppairs, scene.boundary.porous, scene.params.materials, facts.n_fluid
+        x[: facts.n_fluid], scene.boundary.porous, scene.params.materials, facts
     )
     eps_no_wall = 1.0 - np.asarray(sums[:, 0]) / 0.99976
     z = np.asarray(x[: facts.n_fluid, 1])

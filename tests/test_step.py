@@ -191,8 +191,9 @@ def test_one_step_stats_are_finite_and_sensible(at_rest):
 
 
 def test_porous_terms_only_in_a_porous_scene():
-    # the porosity of §2 is a scatter-add from the porous markers onto the fluid: a
-    # scene without porous materials traces none of it (the neighbour update has one)
+    # the porosity of §2 gathers the porous markers' properties through their lattice
+    # (``marker_grid``) and Du Plessis' closure takes cube roots: a scene without porous
+    # materials traces none of it
     plain = traced(walls=True, free_surface=False)
     raw = {
         "scene": {"name": "step", "dim": 2, "dx": D, "dt": 1e-3},
@@ -208,7 +209,7 @@ def test_porous_terms_only_in_a_porous_scene():
         scene.particles, _nbrs(scene), scene.boundary, scene.params
     )
     porous = primitive_counts(jaxpr.jaxpr)
-    assert porous["scatter-add"] > plain["scatter-add"]
+    assert porous["gather"] > plain["gather"] and porous["cbrt"] > plain["cbrt"]
     assert total(plain) < total(porous)
 
 

@@ -212,9 +212,8 @@ def test_porosity_unchanged_by_a_thin_wall():
     without = _tank_scene(porous=porous, thin=False)
 
     def eps(scene):
-        nbrs, _ = _pairs(scene)
         x = scene.particles.x
-        m = scene_medium(x, nbrs, scene.boundary, scene.params, scene.facts)
+        m = scene_medium(x, scene.boundary, scene.params, scene.facts)
         return np.asarray(x[: scene.facts.n_fluid]), np.asarray(m.eps)
 
     (xa, ea), (xb, eb) = eps(with_wall), eps(without)
