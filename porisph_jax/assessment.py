@@ -4,7 +4,9 @@ For a scene with a ``[piping]`` table, after the run (``job.run_config``):
 
 * the gauge heads of SPH (``gauges.Recorder``), time-averaged over the steady window,
   and of the steady Darcy-Forchheimer solver (``seepage``) on the same section
-  (:func:`section_from_config`), their differences (RMS, max);
+  (:func:`section_from_config`), their differences (RMS, max); the standard deviation
+  of each SPH gauge over the window, and whether the window is steady (every one
+  within ``piping.steady_tolerance``; the gauges that are not are listed);
 * the hydraulic gradient on the porous markers (time-averaged), its magnitude, upward
   component, the critical gradient i_c = (Gs - 1) / (1 + e) of each marker's material
   and the safety factor; the exit zone summarised (mean and max |i|, where |i| > i_c)
@@ -107,6 +109,7 @@ def assess(cfg: SceneConfig, scene, recorder, out_dir: str | Path) -> dict:
     pp = cfg.piping
     t, series = recorder.series()
     sph_gauges = recorder.window_gauges()
+    spread = recorder.window_spread()
     _write_series(out_dir / "gauges.csv", t, series, pp.gauges)
     porous = np.asarray(scene.boundary.porous.wall) == 0.0  # not the wall markers
     fields = {k: v[porous] for k, v in recorder.mean().items()}
@@ -129,6 +132,12 @@ def assess(cfg: SceneConfig, scene, recorder, out_dir: str | Path) -> dict:
             "sph": sph_gauges.tolist(),
             "steady": steady_gauges.tolist(),
             **gauge_comparison(sph_gauges, steady_gauges),
+            "window_std": spread.tolist(),
+            "window_std_max": float(np.max(spread)),
+            "window_steady": bool(np.max(spread) <= pp.steady_tolerance),
+            "unsteady": [
+                list(g) for g, s in zip(pp.gauges, spread, strict=True) if s > pp.steady_tolerance
+            ],
         },
         "steady": {
             "h": h,

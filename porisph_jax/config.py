@@ -282,13 +282,16 @@ class BasinSpec:
 class PipingSection:
     """``[piping]`` (METHOD.md §9): datum of the piezometric head [m]; gauges (G, 2)
     points [m]; exit_min, exit_max: the exit-zone box [m]; average_from: start of the
-    steady averaging window [s] (it ends at t_end)."""
+    steady averaging window [s] (it ends at t_end); steady_tolerance: the largest
+    standard deviation of a gauge head over the window [m] for the window to count as
+    steady (``assessment``: a run above it says so)."""
 
     datum: float
     gauges: tuple[tuple[float, float], ...] = ()
     exit_min: Vector | None = None
     exit_max: Vector | None = None
     average_from: float = 0.0
+    steady_tolerance: float = 0.005
 
 
 @dataclass(frozen=True)
@@ -405,7 +408,11 @@ def _spec_dict(spec, keys: tuple[str, ...]) -> dict:
 
 
 def _piping_dict(piping: PipingSection) -> dict:
-    out = {"datum": piping.datum, "average_from": piping.average_from}
+    out = {
+        "datum": piping.datum,
+        "average_from": piping.average_from,
+        "steady_tolerance": piping.steady_tolerance,
+    }
     out["gauges"] = [list(g) for g in piping.gauges]
     if piping.exit_min is not None:
         out["exit_min"], out["exit_max"] = list(piping.exit_min), list(piping.exit_max)
@@ -929,6 +936,12 @@ _PIPING_KEYS: dict[str, _Key] = {
     "exit_min": _Key("vector", "the lower corner of the exit zone [m]"),
     "exit_max": _Key("vector", "the upper corner of the exit zone [m]"),
     "average_from": _Key("float", "the start of the steady averaging window [s]", lo=0.0),
+    "steady_tolerance": _Key(
+        "float",
+        "the largest standard deviation of a gauge head over the steady window [m]",
+        lo=0.0,
+        lo_open=True,
+    ),
 }
 
 
@@ -1000,6 +1013,10 @@ def _piping(chk: _Checker, raw: Any, dim: int, t_end: float) -> PipingSection:
                 f"{t_end!r} [s]; lower it or raise scene.t_end",
             )
         values["average_from"] = start
+    if "steady_tolerance" in table:
+        values["steady_tolerance"] = chk.value(
+            "piping.steady_tolerance", table["steady_tolerance"], _PIPING_KEYS["steady_tolerance"]
+        )
     return PipingSection(**values)
 
 

@@ -171,8 +171,7 @@ class Recorder:
         """(T,) times [s] and (T, G) gauge heads [m]."""
         return np.asarray(self.times), np.asarray(self.gauges)
 
-    def window_gauges(self) -> np.ndarray:
-        """(G,) the gauge heads averaged over the steady window [m]."""
+    def _window(self) -> np.ndarray:
         t, heads = self.series()
         keep = t >= self.average_from - 1e-9
         if not keep.any():
@@ -180,7 +179,16 @@ class Recorder:
                 f"no gauge sample at t >= average_from = {self.average_from:g} s: the run "
                 f"ended at t = {t.max() if t.size else 0.0:g} s"
             )
-        return heads[keep].mean(axis=0)
+        return heads[keep]
+
+    def window_gauges(self) -> np.ndarray:
+        """(G,) the gauge heads averaged over the steady window [m]."""
+        return self._window().mean(axis=0)
+
+    def window_spread(self) -> np.ndarray:
+        """(G,) the standard deviation of each gauge head over the steady window [m]:
+        how steady the window is (a mean of an oscillating head is no steady head)."""
+        return self._window().std(axis=0)
 
     def mean(self) -> dict:
         """The marker fields averaged over the steady window (``head``, ``gradient``,

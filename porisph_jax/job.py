@@ -333,6 +333,16 @@ def run_config(
         from porisph_jax import assessment  # matplotlib and the steady solver: only here
 
         summary["piping"] = assessment.assess(cfg, scene, recorder, out_dir)
+        gauge = summary["piping"]["gauges"]
+        if not gauge["window_steady"]:
+            warnings.warn(
+                f"{cfg.source}: the steady window is not steady: gauge heads vary by up to "
+                f"{gauge['window_std_max']:.3g} m (standard deviation; piping."
+                f"steady_tolerance = {cfg.piping.steady_tolerance:g} m) at "
+                f"{', '.join(str(tuple(g)) for g in gauge['unsteady'])}; their window means "
+                f"are no steady heads (summary.json piping.gauges.window_std)",
+                stacklevel=2,
+            )
     io.write_summary(out_dir, summary)
     return summary
 

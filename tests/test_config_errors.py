@@ -256,6 +256,12 @@ PARSE_ERRORS = [
         ["2.0 is not allowed", "before t_end = 1.0"],
     ),
     (
+        "piping-steady-tolerance-zero",
+        _with(("piping", {"datum": 0.1, "steady_tolerance": 0.0})),
+        "piping.steady_tolerance",
+        ["0.0 is not allowed", "standard deviation of a gauge head"],
+    ),
+    (
         "piping-exit-half",
         _with(("piping", {"datum": 0.1, "exit_min": [0.0, 0.0]})),
         "piping.exit_max",

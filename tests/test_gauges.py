@@ -127,3 +127,21 @@ def test_marker_gradient_is_one_sided_at_the_material_surface():
     rows = (x[:nf, 1] < top) & (x[:nf, 1] > top - facts.h)
     assert rows.sum() > 5
     assert np.abs(two_sided[rows, 1] - slope[1]).min() > 0.005
+
+
+def test_the_window_spread_is_the_standard_deviation_over_the_window():
+    """Recorder.window_spread: the standard deviation of each gauge over t >= average_from
+    (a head oscillating by +-a has spread a; a steady one 0); samples before it are left
+    out."""
+    jax.config.update("jax_enable_x64", True)
+    rec = gauges.Recorder(build_scene(parse_config(PORE)), ((0.2, 0.1), (0.1, 0.1)), 0.1, 0.5)
+    t = np.linspace(0.0, 1.0, 21)
+    rec.times = list(t)
+    a = 0.03
+    rec.gauges = [
+        np.array([0.2 + (a if k % 2 else -a), 0.1 if ti >= 0.5 else 9.0]) for k, ti in enumerate(t)
+    ]
+    spread = rec.window_spread()
+    n = int(np.sum(t >= 0.5))  # 11 samples, alternating: 6 of one sign, 5 of the other
+    expected = a * np.sqrt(1.0 - (1.0 / n) ** 2)
+    np.testing.assert_allclose(spread, [expected, 0.0], atol=1e-12)

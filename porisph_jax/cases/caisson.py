@@ -29,6 +29,7 @@ def _metrics(summary: dict, tag: str) -> dict:
         f"level_max_deviation_{tag}": max(basins[n]["window_max_deviation"] for n in names),
         f"gauge_rms_{tag}": piping["gauges"]["rms"],
         f"gauge_max_{tag}": piping["gauges"]["max"],
+        f"gauge_window_std_max_{tag}": piping["gauges"]["window_std_max"],
         f"exit_mean_sph_{tag}": zone["sph"]["mean_abs"],
         f"exit_mean_steady_{tag}": zone["steady"]["mean_abs"],
         f"exit_ratio_error_{tag}": abs(zone["mean_abs_ratio"] - 1.0),
