@@ -17,11 +17,11 @@
   material where its material fraction chi >= 1/2 (``porosity.material_fraction``);
   its gradient sums over the particles on its own side only (a boundary particle is on
   the side of the fluid at its virtual marker), and the markers average the pore water
-  only. The head is continuous across the
-  surface but its gradient is not (hydrostatic, zero, in open water; the seepage
-  gradient in the soil), so a support that straddles the surface averages the two: at
-  the caisson's exit zone (Case 1, d = 10 mm) the two-sided estimate read 0.225 against
-  the steady solver's 0.330, the one-sided one 0.269, from the same particles. Both
+  only. The head is continuous across the surface but its gradient is not (zero in the
+  hydrostatic open water, the seepage gradient in the soil), so a support that
+  straddles the surface averages the two: at the caisson's exit zone (Case 1, d = 10
+  mm) the two-sided estimate read 0.225 against the steady solver's 0.330 and the
+  one-sided one 0.272, from the same five frames (docs/porous_interfaces.md). Both
   sides are exact for a linear head (L^-1 renormalises over the pairs kept).
 * :class:`Recorder`: an observer of ``simulate.run`` that records the gauge heads after
   every chunk and averages the marker fields over the steady window ``t >=

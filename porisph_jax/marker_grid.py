@@ -4,7 +4,7 @@ The porous and wall markers are fixed and sit on one lattice, ``b0 + k s`` (k in
 spacing s = d / ``marker_refine``, ``scene.porous_markers``). So the markers within a
 support of a point x are found by index arithmetic: with k0 the lattice index nearest
 to x, they are among ``k0 + o`` for the offsets o of the static stencil
-``|o| s <= 2 hk + s sqrt(D) / 2`` (95 offsets in 2-D at the default refinement). A
+``|o| s <= 2 hk + s sqrt(D) / 2`` (97 offsets in 2-D at the default refinement). A
 :class:`MarkerGrid` maps each lattice cell to its marker (or to none); the sum
 
     sum_p W(x - x_p) a_p     over the markers p within 2 hk of x
