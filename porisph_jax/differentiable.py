@@ -351,7 +351,6 @@ def make_batched_rollout(
         (p, nb), stats = lax.scan(
             lambda c, _: one_step(c, boundary, params_b), carry, None, length=every
         )
-        nb = update_batch(p, nb, boundary, facts)
         return (p, nb), (vmeasure(p, params_b, boundary), stats)
 
     if checkpoint != "none":

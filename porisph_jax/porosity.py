@@ -81,8 +81,7 @@ def material_fraction(x_f, markers: PorousMarkers, facts: SceneFacts):
     ``gauges``)."""
     props = jnp.stack([(1.0 - markers.wall) * markers.vol, markers.wall * markers.vol], -1)
     sums = marker_grid.sums(x_f, markers.grid, props, facts.h, facts.dim)
-    room = kernels.lattice_sum(facts.dim) - sums[:, 1]
-    return jnp.where(room > 1e-6, sums[:, 0] / jnp.where(room > 1e-6, room, 1.0), 0.0)
+    return _wall_normalised(sums[:, 0], sums[:, 1], kernels.lattice_sum(facts.dim))
 
 
 def porosity(solid_sum, wall_sum, s0: float, eps_floor):
@@ -94,10 +93,13 @@ def porosity(solid_sum, wall_sum, s0: float, eps_floor):
     smallest eps0 of the scene) keeps a particle next to a wall corner, where s0 - Sw
     is small, from an eps below any material's.
     """
+    return jnp.clip(1.0 - _wall_normalised(solid_sum, wall_sum, s0), eps_floor, 1.0)
+
+
+def _wall_normalised(total, wall_sum, s0):
+    """total / (s0 - Sw), the §2 normalisation; 0 where s0 - Sw <= 1e-6 (inside a wall)."""
     room = s0 - wall_sum
-    safe = jnp.where(room > 1e-6, room, 1.0)
-    eps = jnp.where(room > 1e-6, 1.0 - solid_sum / safe, 1.0)
-    return jnp.clip(eps, eps_floor, 1.0)
+    return jnp.where(room > 1e-6, total / jnp.where(room > 1e-6, room, 1.0), 0.0)
 
 
 def du_plessis(eps):

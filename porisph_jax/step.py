@@ -283,11 +283,11 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         if facts.has_walls:
             f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
             f_marker = operators.shepard(f_all, vol_all, mpairs)
+            f_marker_all = _concat(jnp.zeros_like(u_f), f_marker, facts)
             lagged = ppe.lagged_beta(p_f, vol_all, dpairs, is_fluid_nbr, params.beta_n)
             if consistent:  # the wall pairs carry the body force exactly: only beta_N is left
                 known = -(eps / cr_p) * lagged
             else:
-                f_marker_all = _concat(jnp.zeros_like(u_f), f_marker, facts)
                 known = ppe.neumann_rhs(vol_all, dpairs, is_fluid_nbr, f_marker_all, rho) - lagged
         else:
             known = jnp.zeros_like(src)
@@ -320,7 +320,6 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             p_all = _concat(p_new, p_wall, facts)
             u_wall = with_walls(u_star)[nf:]
             # the boundary pressures of the gradient are the PPE's Neumann values
-            f_marker_all = _concat(jnp.zeros_like(u_f), f_marker, facts)
             p_pairs = bc.neumann_pair_pressure(p_new, p_all, f_marker_all, pairs, is_fluid_nbr, rho)
         else:
             p_all = p_new
