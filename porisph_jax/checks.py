@@ -24,12 +24,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from porisph_jax import kernels
 from porisph_jax.config import ConfigError, SceneConfig, ThinWallSpec
 
 TANK_LOSS_MAX = 0.02  # fraction of a fluid object a tank may swallow (lattice round-off)
 SOLID_LOSS_MAX = 0.5  # fraction a solid box/polygon may carve out of a fluid object
 TANK_MIN_CELLS = 5  # a tank's inner extent in dx: 2 x the support 2 hk = 2.4 dx, rounded up
 _TOL = 1e-6  # relative to dx, for extents and bounds
+MOMENT_MIN = 0.5  # the pore water's lattice moment c below which the kernel is refused
+MOMENT_SUGGEST = 0.9  # ... and the c that the suggested numerics.h_over_d reaches
 
 # object lists whose extent must lie inside [domain]
 OBJECT_LISTS = ("fluid", "wall", "porous", "thin_wall")
@@ -212,7 +215,69 @@ def basins_open_water(cfg: SceneConfig) -> list[str]:
     return []
 
 
-CONFIG_CHECKS = (inside_domain, box_thickness, tank_width, thin_wall_length, basins_open_water)
+def pore_moment(eps0: float, h_over_d: float, dim: int) -> float:
+    """c of the pore water's lattice, spacing d / eps0^(1/D), for hk = h_over_d d
+    (``kernels.lattice_moment_at``, in units d = 1)."""
+    spacing = eps0 ** (-1.0 / dim)
+    return float(kernels.lattice_moment_at(np.asarray(spacing), h_over_d, dim, 1.0))
+
+
+def kernel_reach(cfg: SceneConfig) -> list[str]:
+    """Every material's pore water keeps enough neighbours in the kernel's support.
+
+    Fluid inside a material lies at the spacing d / eps0^(1/D) (2.24 d at eps0 = 0.2 in
+    2D): with hk = 1.2 d its diagonal neighbours leave the support 2.4 d and the lattice
+    moment c of L = c I falls to 0.08 (0.67 at eps0 = 0.35, 0.65 at 0.2 in 3D). The
+    gradient divided by c then amplifies noise twelvefold, and the porous column at
+    eps0 = 0.2 blew up (CFL 17 at step 1078, measured). Below c = :data:`MOMENT_MIN` the
+    config is refused, below :data:`MOMENT_SUGGEST` it warns, each with the smallest
+    ``numerics.h_over_d`` (steps of 0.1) that gives c >= :data:`MOMENT_SUGGEST`
+    (:func:`suggested_h_over_d`).
+    """
+    dim, hd = cfg.scene.dim, float(cfg.numerics.h_over_d)
+    warnings = []
+    for i, material in enumerate(cfg.porous):
+        c = pore_moment(material.eps0, hd, dim)
+        if c >= MOMENT_SUGGEST:
+            continue
+        fit = suggested_h_over_d(material.eps0, dim, hd)
+        if c >= MOMENT_MIN:
+            warnings.append(
+                f"porous[{i}]: eps0 = {material.eps0:g} lays the pore water at "
+                f"{material.eps0 ** (-1.0 / dim):.3g} dx, where the SPH gradient is "
+                f"{c:.2f} of its value with numerics.h_over_d = {hd:g}; "
+                f"numerics.h_over_d = {fit:g} gives {pore_moment(material.eps0, fit, dim):.2f}"
+            )
+            continue
+        raise ConfigError(
+            cfg.source,
+            f"porous[{i}].eps0",
+            f"{material.eps0:g} with numerics.h_over_d = {hd:g} is not allowed: the pore "
+            f"water lies at the spacing dx / eps0^(1/{dim}) = "
+            f"{material.eps0 ** (-1.0 / dim):.3g} dx, where the kernel's support "
+            f"{kernels.SUPPORT * hd:.3g} dx holds so few neighbours that the SPH gradient "
+            f"is {c:.2f} of its value (at least {MOMENT_MIN} is needed): set "
+            f"numerics.h_over_d = {fit:g} (a wider kernel, c = "
+            f"{pore_moment(material.eps0, fit, dim):.2f}) or raise eps0",
+        )
+    return warnings
+
+
+def suggested_h_over_d(eps0: float, dim: int, h_over_d: float = 1.2) -> float:
+    """The smallest hk / d above ``h_over_d``, in steps of 0.1 up to 2.5, whose pore
+    lattice moment c reaches :data:`MOMENT_SUGGEST` (2.5 if none does)."""
+    wider = [k / 10 for k in range(round(10 * h_over_d) + 1, 26)]
+    return next((w for w in wider if pore_moment(eps0, w, dim) >= MOMENT_SUGGEST), 2.5)
+
+
+CONFIG_CHECKS = (
+    inside_domain,
+    box_thickness,
+    tank_width,
+    thin_wall_length,
+    basins_open_water,
+    kernel_reach,
+)
 
 
 # --------------------------------------------------------------------------- particle checks

@@ -140,7 +140,9 @@ class NumericsSection:
     force carried in the pairs ("consistent", ``ppe.consistent_source``), exact at rest
     for any particle arrangement and porosity field;
     coarse_cell: the CG preconditioner's coarse cells in units of dx (0: Jacobi only;
-    N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``)."""
+    N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``);
+    h_over_d: the smoothing length hk in units of dx (1.2, the thesis' value; a
+    material of low eps0 needs more, ``checks.check_kernel_reach``)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -158,6 +160,7 @@ class NumericsSection:
     pressure_gradient: str = "lattice"
     ppe_form: str = "thesis"
     coarse_cell: int = 0
+    h_over_d: float = 1.2
 
 
 @dataclass(frozen=True)
@@ -674,6 +677,7 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "coarse_cell": _Key(
         "int", "the CG coarse-grid cell [in units of dx; 0: Jacobi only]", lo=0, hi=64
     ),
+    "h_over_d": _Key("float", "the smoothing length hk [in units of dx]", lo=1.0, hi=2.5),
 }
 _BOX_KEY = {
     "min": _Key("vector", "the lower corner [m]"),

@@ -4,7 +4,7 @@ lambda_i is the smallest eigenvalue of L_i = sum_j V_j (x_j - x_i) (x) grad W_ij
 lambda <= 0.20 free surface, lambda > 0.75 interior, in between the umbrella scan:
 i is on the surface unless a neighbour lies in the cone of half-angle pi/4 around the
 outward normal (|x_j - x_i| < sqrt(2) H_i) or in the scan disc |x_j - T| < H_i beyond it,
-with T = x_i + H_i n_i and H_i = 1.2 d / eps_i^(1/D).
+with T = x_i + H_i n_i and H_i = hk / eps_i^(1/D) (1.2 d / eps_i^(1/D) in the thesis).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def detect(vol_all, pairs, eps_rows, facts, geometry: SurfaceGeometry | None = N
     """Boolean (R,) free-surface flag for the fluid rows (§7)."""
     geometry = geometry if geometry is not None else surface_geometry(vol_all, pairs)
     lam, normal = geometry.lam, geometry.normal
-    big_h = 1.2 * facts.dx / eps_rows ** (1.0 / facts.dim)
+    big_h = facts.h / eps_rows ** (1.0 / facts.dim)
     xji = -pairs.rij
     r = jnp.where(pairs.valid, pairs.r, jnp.inf)
     near = r < math.sqrt(2.0) * big_h[:, None]

@@ -2,7 +2,8 @@
 
 ``W(r) = sigma_D (1 - 1.5 q^2 + 0.75 q^3)`` for q < 1, ``sigma_D 0.25 (2 - q)^3`` for
 1 <= q < 2, 0 beyond, with q = r / hk and sigma_2 = 10 / (7 pi hk^2),
-sigma_3 = 1 / (pi hk^3). The support radius is 2 hk = 2.4 d.
+sigma_3 = 1 / (pi hk^3). The support radius is 2 hk = 2.4 d (hk = 1.2 d, the thesis'
+value; ``numerics.h_over_d`` changes it, :attr:`SceneFacts.h`).
 """
 
 from __future__ import annotations
@@ -25,10 +26,19 @@ def sigma(dim: int, h: float) -> float:
     raise ValueError(f"kernel: dimension must be 2 or 3, got {dim}")
 
 
+MIN_SPACING = 0.8  # the lattice sums below hold for spacings s >= 0.8 d
+
+
+def lattice_reach(h_over_d: float) -> int:
+    """Offsets n per axis that cover the support 2 hk of a lattice of spacing 0.8 d:
+    3 for hk = 1.2 d."""
+    return math.ceil(SUPPORT * h_over_d / MIN_SPACING - 1e-9)
+
+
 @functools.cache
-def _lattice_offsets(dim: int) -> np.ndarray:
-    """|k| for the integer offsets k in [-3, 3]^D (covers the support for spacing >= 0.8 d)."""
-    k = np.arange(-3, 4)
+def _lattice_offsets(dim: int, reach: int = 3) -> np.ndarray:
+    """|k| for the integer offsets k in [-reach, reach]^D (``lattice_reach``)."""
+    k = np.arange(-reach, reach + 1)
     pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim)
     return np.linalg.norm(pts, axis=1)
 
@@ -41,11 +51,17 @@ def lattice_sum(dim: int, h_over_d: float = 1.2) -> float:
     2D and 1.00081 in 3D for hk = 1.2 d. Used as the reference of the density
     relaxation (``ppe.source``) so that the initial lattice is in equilibrium.
     """
-    return float(np.sum(w(_lattice_offsets(dim), h_over_d, dim)))
+    return float(np.sum(w(_lattice_offsets(dim, lattice_reach(h_over_d)), h_over_d, dim)))
 
 
-def lattice_sum_at(spacing, h: float, dim: int):
-    """sum_k s^D W(|k| s) for lattice spacings s >= 0.8 hk / 1.2 (jnp, any shape).
+def _offsets_at(spacing, h: float, d: float, dim: int):
+    """The lattice distances |k| s (..., K) of the offsets covering hk's support."""
+    k = jnp.asarray(_lattice_offsets(dim, lattice_reach(h / d)), spacing.dtype)
+    return spacing[..., None] * k
+
+
+def lattice_sum_at(spacing, h: float, dim: int, d: float):
+    """sum_k s^D W(|k| s) for lattice spacings s >= 0.8 d (jnp, any shape).
 
     The kernel sum of a particle of volume s^D with a full support on its own lattice:
     the density-relaxation reference of a porous scene, where the fluid inside a
@@ -53,7 +69,7 @@ def lattice_sum_at(spacing, h: float, dim: int):
     ``lattice_sum(dim)`` at s = d.
     """
     spacing = jnp.asarray(spacing)
-    r = spacing[..., None] * jnp.asarray(_lattice_offsets(dim), spacing.dtype)
+    r = _offsets_at(spacing, h, d, dim)
     return jnp.sum(w(r, h, dim), axis=-1) * spacing**dim
 
 
@@ -85,7 +101,7 @@ def grad_w(rij, r, h: float, dim: int):
     return factor[..., None] * rij
 
 
-def lattice_moment_at(spacing, h: float, dim: int):
+def lattice_moment_at(spacing, h: float, dim: int, d: float):
     """c(s) with L = c(s) I on a lattice of spacing s: c = (1/D) sum_k s^D |dW/dr| r_k.
 
     L_i = sum_j V_j (x_j - x_i) (x) grad W_ij (METHOD.md §7) of a particle with a full
@@ -94,5 +110,5 @@ def lattice_moment_at(spacing, h: float, dim: int):
     SPH gradient and L of fluid inside a material are that much short.
     """
     spacing = jnp.asarray(spacing)
-    r = spacing[..., None] * jnp.asarray(_lattice_offsets(dim), spacing.dtype)
+    r = _offsets_at(spacing, h, d, dim)
     return -jnp.sum(dw_dr(r, h, dim) * r, axis=-1) * spacing**dim / dim

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from porisph_jax import kernels, marker_grid, operators
+from porisph_jax import marker_grid, operators
 from porisph_jax.state import Materials, Params, PorousMarkers, SceneFacts, _pytree
 
 Array = jax.Array
@@ -81,7 +81,7 @@ def material_fraction(x_f, markers: PorousMarkers, facts: SceneFacts):
     ``gauges``)."""
     props = jnp.stack([(1.0 - markers.wall) * markers.vol, markers.wall * markers.vol], -1)
     sums = marker_grid.sums(x_f, markers.grid, props, facts.h, facts.dim)
-    return _wall_normalised(sums[:, 0], sums[:, 1], kernels.lattice_sum(facts.dim))
+    return _wall_normalised(sums[:, 0], sums[:, 1], facts.lattice_sum)
 
 
 def porosity(solid_sum, wall_sum, s0: float, eps_floor):
@@ -139,7 +139,7 @@ def coefficients(eps, sums, params: Params) -> Medium:
 def medium(x_f, markers, params: Params, facts: SceneFacts) -> Medium:
     """The porous medium seen by the fluid particles at ``x_f`` this step (§1-2)."""
     sums = marker_sums(x_f, markers, params.materials, facts)
-    s0 = kernels.lattice_sum(facts.dim)
+    s0 = facts.lattice_sum
     eps = porosity(sums[:, 0], sums[:, 6], s0, jnp.min(params.materials.eps0))
     return coefficients(eps, sums, params)
 

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from dataclasses import dataclass
 
 import jax
@@ -85,6 +86,14 @@ from porisph_jax.state import (
 log = logging.getLogger(__name__)
 
 WALL_LAYERS = 3  # wall depth in particle spacings (METHOD.md §6, thesis: three layers)
+
+
+def wall_layers(h_over_d: float) -> int:
+    """Wall depth in spacings d: three (the thesis), or enough to fill the support
+    2 hk of a wider kernel (``numerics.h_over_d``)."""
+    return max(WALL_LAYERS, math.ceil(kernels.SUPPORT * h_over_d - 1e-9))
+
+
 MARGIN = 4  # free space around the particles in the neighbour box, in spacings
 MAX_COARSE_CELLS = 4096  # cells of the CG preconditioner's coarse grid (numerics.coarse_cell)
 _CHUNK = 1 << 17  # points per geometry query (bounds the (n, faces, D) temporaries)
@@ -299,7 +308,8 @@ def porous_markers(cfg: SceneConfig, origin, walls) -> tuple[np.ndarray, ...]:
     if not xs or not sum(len(x) for x in xs):
         return np.zeros((0, dim)), np.zeros(0, np.int32), np.zeros(0)
     porous = np.concatenate(xs)
-    solid = wall_markers(walls, porous, spacing, kernels.SUPPORT * 1.2 * d, origin)
+    support = kernels.SUPPORT * cfg.numerics.h_over_d * d
+    solid = wall_markers(walls, porous, spacing, support, origin)
     return (
         np.concatenate([porous, solid]),
         np.concatenate(owner + [np.zeros(len(solid), np.int32)]),
@@ -467,7 +477,7 @@ def thin_wet_sums(cfg: SceneConfig, ps: ParticleSet, x_surface, wet, h: float):
     """
     d, dim = cfg.scene.dx, cfg.scene.dim
     offsets, weights = _quadrature(dim, h, 4 if dim == 2 else 3, d)
-    weights = weights * kernels.lattice_sum(dim)
+    weights = weights * kernels.lattice_sum(dim, cfg.numerics.h_over_d)
     thins = [t.geometry() for t in cfg.thin_wall]
     walls_np = thin_walls_numpy(cfg, ps.thin_owner)
     solids = [w.geometry() for w in cfg.wall]
@@ -526,7 +536,8 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
 
     messages.extend(checks.check_config(cfg))
     walls = [w.geometry() for w in cfg.wall]
-    wall_data = [wall_points(shape, d, origin) for shape in walls]
+    layers = wall_layers(cfg.numerics.h_over_d)
+    wall_data = [wall_points(shape, d, origin, layers) for shape in walls]
     thins = [t.geometry() for t in cfg.thin_wall]
     n_at_thin = 0
 
@@ -598,7 +609,7 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
         dw, sw, n_dup, per_wall = np.zeros(0), np.zeros(0), 0, ()
 
     # thin walls (METHOD.md §8): after the walls, never deduplicated
-    thin_data = [thin_wall_points(t, d) for t in thins]
+    thin_data = [thin_wall_points(t, d, layers) for t in thins]
     xt = np.concatenate([t[0] for t in thin_data]) if thins else np.zeros((0, dim))
     nt = np.concatenate([t[1] for t in thin_data]) if thins else np.zeros((0, dim))
     dt_ = np.concatenate([t[2] for t in thin_data]) if thins else np.zeros(0)
@@ -689,6 +700,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         cg_maxiter=int(cfg.numerics.cg_maxiter),
         coarse_cell=int(cfg.numerics.coarse_cell),
         ppe_form=cfg.numerics.ppe_form,
+        h_over_d=float(cfg.numerics.h_over_d),
     )
     n_coarse = facts.n_coarse
     if n_coarse > MAX_COARSE_CELLS:
@@ -769,7 +781,7 @@ def build_scene_with_notes(cfg: SceneConfig, check_dt: bool = True) -> tuple[Sce
         np.full(len(x_solid), d**dim),
         dim,
         facts.h,
-        kernels.lattice_sum(dim),
+        facts.lattice_sum,
     )
     if facts.thin:
         wet = thin_wet_sums(cfg, ps, x_surface, wet, facts.h)

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 import jax
 import jax.numpy as jnp
 
+from porisph_jax import kernels
+
 Array = jax.Array
 
 
@@ -47,7 +49,9 @@ class SceneFacts:
     Attributes:
       dim: spatial dimension D (2 or 3).
       n_fluid, n_wall, n_thin: particle counts per kind (see module docstring).
-      dx: initial particle spacing d [m]; ``h = 1.2 d`` is the smoothing length hk.
+      dx: initial particle spacing d [m].
+      h_over_d: the smoothing length hk in units of d (``numerics.h_over_d``; 1.2, the
+        thesis' value, unless a low porosity needs a wider kernel, ``checks``).
       box: size of the neighbour-search box per dimension [m]; the neighbour search
         sees ``x - origin``, which lies in [0, box) for every particle at the start
         (with a margin); the periodic length if ``periodic``.
@@ -95,6 +99,7 @@ class SceneFacts:
     cg_maxiter: int = 1000
     coarse_cell: int = 0
     ppe_form: str = "thesis"
+    h_over_d: float = 1.2
 
     @property
     def coarse_size(self) -> float:
@@ -113,8 +118,13 @@ class SceneFacts:
 
     @property
     def h(self) -> float:
-        """Smoothing length hk = 1.2 d (METHOD.md notation)."""
-        return 1.2 * self.dx
+        """Smoothing length hk = ``h_over_d`` d (METHOD.md notation; 1.2 d by default)."""
+        return self.h_over_d * self.dx
+
+    @property
+    def lattice_sum(self) -> float:
+        """s0: the kernel sum of the initial lattice of spacing d (``kernels.lattice_sum``)."""
+        return kernels.lattice_sum(self.dim, self.h_over_d)
 
     @property
     def n_solid(self) -> int:

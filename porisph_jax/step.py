@@ -63,11 +63,11 @@ def lattice_references(vol_f, facts: SceneFacts):
     so the free-surface test keeps the thesis' L.
     """
     if not facts.porous:
-        return kernels.lattice_sum(facts.dim), None
+        return facts.lattice_sum, None
     spacing = vol_f ** (1.0 / facts.dim)
     return (
-        kernels.lattice_sum_at(spacing, facts.h, facts.dim),
-        kernels.lattice_moment_at(spacing, facts.h, facts.dim),
+        kernels.lattice_sum_at(spacing, facts.h, facts.dim, facts.dx),
+        kernels.lattice_moment_at(spacing, facts.h, facts.dim, facts.dx),
     )
 
 

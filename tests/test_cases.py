@@ -8,7 +8,12 @@ from porisph_jax.cases import load_case, reference_root
 from porisph_jax.cases.hydrostatic import surface_height
 from porisph_jax.cases.liu1999 import eta_profile, load_profile
 from porisph_jax.cases.thin_wall import column_top
-from porisph_jax.cases.water_clock import crossing, front_height, water_above
+from porisph_jax.cases.water_clock import (
+    crossing,
+    front_height,
+    water_above,
+    water_volume_above,
+)
 from porisph_jax.scene import porous_spacing
 
 D = 0.01
@@ -45,6 +50,20 @@ def test_water_above_and_crossing():
     y = np.array([np.inf, 0.3, 0.22, 0.18])
     assert abs(crossing(t, y, 0.2) - 0.25) < 1e-12
     assert np.isnan(crossing(t, y, 0.1))
+
+
+def test_water_volume_above_the_material_is_the_open_water_per_width():
+    """Pore water of eps0 = 0.4 (spacing d / 0.4^(1/2), adjusted to fill the 0.2 m layer
+    as the scene does; water volume eps0 s^2) below the top counts nothing; a block
+    0.07 m deep above it counts 0.07 m, and the same block sunk by d/4 into the top
+    counts the 0.0675 m above it."""
+    s = 0.2 / round(0.2 / porous_spacing(0.4, D, 2))
+    pores = block(0.0, 0.2, 0.2, 0.4, dx=s, dz=s)
+    for sink, depth in ((0.0, 0.07), (0.25 * D, 0.0675)):
+        water_block = block(0.0, 0.2, 0.4 - sink, 0.47 - sink)
+        z = np.concatenate([pores[:, 1], water_block[:, 1]])
+        water = np.concatenate([np.full(len(pores), 0.4 * s**2), np.full(len(water_block), D**2)])
+        assert water_volume_above(z, water, D, 0.4, 0.2) == pytest.approx(depth, rel=1e-12)
 
 
 def test_liu1999_eta_of_the_initial_layout_matches_the_measured_t0_profile():

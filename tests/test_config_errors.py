@@ -417,6 +417,17 @@ SCENE_ERRORS = [
         "basin[0].x_max",
         ["reaches porous[0]", "open water, full depth"],
     ),
+    (
+        "porosity-too-low-for-the-kernel",
+        _with(("porous", [_box((0.0, 0.0), (0.4, 0.1), eps0=0.2, d50=0.01)])),
+        "porous[0].eps0",
+        [
+            "0.2 with numerics.h_over_d = 1.2 is not allowed",
+            "2.24 dx",
+            "0.08 of its value",
+            "set numerics.h_over_d = 1.9",
+        ],
+    ),
 ]
 
 TOML_SYNTAX = [
@@ -510,6 +521,24 @@ def test_warnings_are_kept_not_raised():
     assert "fluid[0]: extent" in text and "not a multiple of dx" in text
     assert "lie inside wall[1]" in text and "dropped" in text
     assert "fluid[1]: 20 particles lie above the rim z = 0.4 m of wall[0]" in text
+
+
+@pytest.mark.parametrize("h_over_d, warned", [(1.2, True), (1.4, False)])
+def test_a_short_pore_kernel_warns_with_the_width_to_set(h_over_d, warned):
+    """eps0 = 0.4 (2D): pore water at 1.58 d, c = 0.77 with hk = 1.2 d (a warning naming
+    hk = 1.4 d, c = 0.97); with numerics.h_over_d = 1.4 no warning."""
+    from porisph_jax.scene import build_scene_with_notes
+
+    raw = _with(
+        ("porous", [_box((0.0, 0.0), (0.4, 0.1), eps0=0.4, d50=0.01)]),
+        ("numerics", {"h_over_d": h_over_d}),
+    )
+    _, notes = build_scene_with_notes(parse_config(raw))
+    text = " | ".join(notes.messages)
+    expected = "porous[0]: eps0 = 0.4 lays the pore water at 1.58 dx, where the SPH gradient"
+    assert (expected in text) == warned, text
+    if warned:
+        assert "0.77 of its value" in text and "numerics.h_over_d = 1.4 gives 0.97" in text
 
 
 # --------------------------------------------------------------------------- the CLI

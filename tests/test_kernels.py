@@ -46,3 +46,37 @@ def test_gradient_safe_at_zero():
     assert np.all(g == 0.0)
     jac = jax.jacfwd(lambda v: kernels.grad_w(v, jnp.linalg.norm(v, axis=-1), 1.0, 2))(rij)
     assert np.all(np.isfinite(jac))
+
+
+def _brute_lattice(dim, spacing, h, reach=12):
+    """|k| s over a lattice far wider than any support here (numpy)."""
+    k = np.arange(-reach, reach + 1)
+    pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim)
+    return np.linalg.norm(pts, axis=1) * spacing
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("h_over_d", [1.2, 1.9, 2.5])
+def test_lattice_sums_cover_a_wider_kernel(dim, h_over_d):
+    """The lattice sum and moment of hk = h_over_d d (``numerics.h_over_d``) against a
+    brute-force sum over a lattice wider than the support, at spacings d (open water)
+    and d / 0.2^(1/D) (pore water of eps0 = 0.2)."""
+    d = 0.01
+    h = h_over_d * d
+    r = _brute_lattice(dim, 1.0, h_over_d)
+    brute = float(np.sum(kernels.w(r, h_over_d, dim)))
+    assert kernels.lattice_sum(dim, h_over_d) == pytest.approx(brute, rel=1e-12)
+    for s in (d, d / 0.2 ** (1.0 / dim)):
+        r = _brute_lattice(dim, s, h)
+        w_sum = np.sum(kernels.w(r, h, dim)) * s**dim
+        q = r / h
+        dwdr = (
+            kernels.sigma(dim, h)
+            / h
+            * np.where(q < 1, -3 * q + 2.25 * q**2, -0.75 * np.maximum(2 - q, 0) ** 2)
+        )
+        moment = -np.sum(dwdr * r) * s**dim / dim
+        got_w = kernels.lattice_sum_at(jnp.asarray(s), h, dim, d)
+        got_c = kernels.lattice_moment_at(jnp.asarray(s), h, dim, d)
+        np.testing.assert_allclose(got_w, w_sum, rtol=1e-12)
+        np.testing.assert_allclose(got_c, moment, rtol=1e-12)

@@ -264,3 +264,22 @@ def test_coarse_grid_of_the_preconditioner():
     )
     with pytest.raises(ConfigError, match=r"numerics\.coarse_cell.*coarse cells.*at least \d+"):
         build_scene(fine)
+
+
+def test_wider_kernel_gets_deeper_walls():
+    """numerics.h_over_d = 1.9: the walls are ceil(2 x 1.9) = 4 layers deep, so that a
+    fluid particle in a corner of the tank has a full support of fluid and wall
+    particles (its kernel sum is the lattice sum of hk = 1.9 d)."""
+    from porisph_jax import kernels
+
+    cfg = config([box((0, 0), (0.2, 0.1))], [tank((0, 0), (0.2, 0.3))], numerics={"h_over_d": 1.9})
+    scene = build_scene(cfg)
+    assert scene.facts.h == pytest.approx(0.019)
+    xf, xw, _, _ = split(scene)
+    assert xw[:, 0].min() == pytest.approx(-3.5 * D)  # layers at 0.5, 1.5, 2.5, 3.5 d
+    x = np.concatenate([xf, xw])
+    corner = np.argmin(np.linalg.norm(xf, axis=1))
+    r = np.linalg.norm(x - xf[corner], axis=1)
+    ksum = np.sum(kernels.w(r, scene.facts.h, 2)) * D**2
+    assert ksum == pytest.approx(kernels.lattice_sum(2, 1.9), rel=1e-12)
+    assert scene.facts.lattice_sum == kernels.lattice_sum(2, 1.9)

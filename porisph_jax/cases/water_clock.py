@@ -1,14 +1,19 @@
 """Case `water_clock` (thesis §4.3): water drains through a suspended porous layer.
 
-Per variant eps0 (``[validation] variants``), from frames every ``output_every``:
+Per variant eps0 (``[validation] variants``, each with its smoothing length
+``numerics.h_over_d``), from frames every ``output_every``:
 - the wetting front: the median over columns of width d (that hold fluid inside or
   below the layer) of the lowest fluid particle's height; it ``arrives`` at the first
   frame where it is at or below the bottom of the material, linearly interpolated
   between the two frames around that moment;
 - ``arrival_error``: |t_arrival - t_thesis| / t_thesis against the thesis' 3-D result;
 - ``water_left_error``: |h - 0.2 (1 - eps0)| [m] with h the water depth above the
-  material at the arrival (``hydrostatic.surface_height`` minus the material top;
-  0 when no fluid is left above it), interpolated like the time;
+  material at the arrival by volume (:func:`water_volume_above`: the water volume above
+  the material top per tank width), interpolated like the time. Also reported (per
+  variant, not judged): ``water_left_surface``, the depth from the surface particles
+  (``hydrostatic.surface_height`` minus the material top), the judged measure until
+  it was seen to move by 3-5 mm from one 5 ms frame to the next around the arrival
+  (the tolerance is 5 mm; docs/kernel_width.md);
 - ``volume_drift``: |V_end - V_0| / V_0 of the water volume sum(m / rho_w) over the run.
 The drip of single particles ahead of the front is what the median over columns
 ignores (one column's lowest particle is one particle; the median needs half the
@@ -38,9 +43,19 @@ def front_height(x: np.ndarray, dx: float, below: float) -> float:
 
 
 def water_above(x: np.ndarray, dx: float, top: float) -> float:
-    """Depth of the water standing above the material top [m] (0 if none)."""
+    """Depth of the water standing above the material top [m] (0 if none), from the
+    surface particles (``hydrostatic.surface_height``)."""
     above = x[:, -1] > top
     return max(surface_height(x[above], dx) - top, 0.0) if above.sum() > 0 else 0.0
+
+
+def water_volume_above(z: np.ndarray, water: np.ndarray, dx: float, top: float, width: float):
+    """Depth of the water above the material top by volume [m]: sum_i (m_i / rho_w) f_i /
+    width, f_i = clip((z_i + d/2 - top) / d, 0, 1) the share of particle i's cell of
+    height d above the top (open water stands on the lattice of spacing d; the pore
+    water's top row, at top - d / (2 eps0^(1/D)), counts 0)."""
+    share = np.clip((z + 0.5 * dx - top) / dx, 0.0, 1.0)
+    return float(np.sum(water * share) / width)
 
 
 def crossing(t: np.ndarray, y: np.ndarray, level: float) -> float:
@@ -60,18 +75,23 @@ def run_variant(cfg, t_ref: float, progress: bool):
     nf, d = scene.facts.n_fluid, cfg.scene.dx
     bottom, top = float(val["material_bottom"]), float(val["material_top"])
     eps0 = cfg.porous[0].eps0
-    t, front, left = [], [], []
+    tank = next(w for w in cfg.wall if w.shape == "tank")
+    width = float(np.prod(np.subtract(tank.max, tank.min)[:-1]))
+    t, front, left, surface = [], [], [], []
 
     def probe(particles, stats):
         x = np.asarray(particles.x[:nf])
+        water = np.asarray(particles.mass[:nf]) / cfg.physics.rho
         t.append(float(particles.t))
         front.append(front_height(x, d, top))
-        left.append(water_above(x, d, top))
+        left.append(water_volume_above(x[:, -1], water, d, top, width))
+        surface.append(water_above(x, d, top))
 
     result = simulate_case(cfg, scene, probe, progress)
-    t, front, left = map(np.asarray, (t, front, left))
+    t, front, left, surface = map(np.asarray, (t, front, left, surface))
     t_arr = crossing(t, front, bottom)
     h_arr = float(np.interp(t_arr, t, left)) if np.isfinite(t_arr) else float("nan")
+    h_surface = float(np.interp(t_arr, t, surface)) if np.isfinite(t_arr) else float("nan")
     h_ref = float(val["water_depth"]) * (1.0 - eps0)
     volume = result.stats["volume"]
     metrics = {
@@ -81,6 +101,8 @@ def run_variant(cfg, t_ref: float, progress: bool):
         "water_left": h_arr,
         "water_left_reference": h_ref,
         "water_left_error": abs(h_arr - h_ref) if np.isfinite(h_arr) else float("inf"),
+        "water_left_surface": h_surface,
+        "water_left_surface_error": abs(h_surface - h_ref),
         "volume_drift": float(abs(volume[-1] - volume[0]) / volume[0]),
         "max_div_worst": float(np.max(result.stats["max_div"])),
     }
@@ -92,8 +114,14 @@ def run(cfg, dx=None, progress=True) -> dict:
     job.enable_dtype(cfg)
     val = cfg.validation
     variants, scenes, results = {}, [], []
-    for eps0, t_ref, t_end in val["variants"]:
-        variant = cfg.override({"porous[0].eps0": float(eps0), "scene.t_end": float(t_end)})
+    for eps0, t_ref, t_end, h_over_d in val["variants"]:
+        variant = cfg.override(
+            {
+                "porous[0].eps0": float(eps0),
+                "scene.t_end": float(t_end),
+                "numerics.h_over_d": float(h_over_d),
+            }
+        )
         scene, result, metrics = run_variant(variant, float(t_ref), progress)
         variants[f"eps0={eps0}"] = metrics
         scenes.append(scene)
