@@ -142,7 +142,7 @@ class NumericsSection:
     coarse_cell: the CG preconditioner's coarse cells in units of dx (0: Jacobi only;
     N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``);
     h_over_d: the smoothing length hk in units of dx (1.2, the thesis' value; a
-    material of low eps0 needs more, ``checks.check_kernel_reach``)."""
+    material of low eps0 needs more, ``checks.kernel_reach``)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
