@@ -10,7 +10,8 @@ end. The rules (see also METHOD.md Notation and §6):
   tank: anywhere outside its inner box, below the rim) or closer than d/2 to it are
   dropped; points of a later fluid object closer than d/2 to one of an earlier object
   are merged (kept once, with the earlier object's velocity).
-* Walls, three layers deep: the global-lattice points inside each solid within 3 d of
+* Walls, three layers deep (``wall_layers``: ceil(2 hk / d) for a kernel wider than
+  1.5 d, ``numerics.h_over_d``): the global-lattice points inside each solid within 3 d of
   its fluid-facing surface (a Tank: its square-cornered shell of thickness 3 d, corner
   regions included), each with the exact ``normal`` (solid → fluid) and ``dist`` of
   :mod:`porisph_jax.geometry`, so that the virtual marker ``x + dist * normal`` lies on
