@@ -237,28 +237,28 @@ def kernel_reach(cfg: SceneConfig) -> list[str]:
     dim, hd = cfg.scene.dim, float(cfg.numerics.h_over_d)
     warnings = []
     for i, material in enumerate(cfg.porous):
-        c = pore_moment(material.eps0, hd, dim)
+        eps0 = material.eps0
+        c = pore_moment(eps0, hd, dim)
         if c >= MOMENT_SUGGEST:
             continue
-        fit = suggested_h_over_d(material.eps0, dim, hd)
+        spacing = eps0 ** (-1.0 / dim)
+        fit = suggested_h_over_d(eps0, dim, hd)
+        c_fit = pore_moment(eps0, fit, dim)
         if c >= MOMENT_MIN:
             warnings.append(
-                f"porous[{i}]: eps0 = {material.eps0:g} lays the pore water at "
-                f"{material.eps0 ** (-1.0 / dim):.3g} dx, where the SPH gradient is "
-                f"{c:.2f} of its value with numerics.h_over_d = {hd:g}; "
-                f"numerics.h_over_d = {fit:g} gives {pore_moment(material.eps0, fit, dim):.2f}"
+                f"porous[{i}]: eps0 = {eps0:g} lays the pore water at {spacing:.3g} dx, "
+                f"where the SPH gradient is {c:.2f} of its value with numerics.h_over_d = "
+                f"{hd:g}; numerics.h_over_d = {fit:g} gives {c_fit:.2f}"
             )
             continue
         raise ConfigError(
             cfg.source,
             f"porous[{i}].eps0",
-            f"{material.eps0:g} with numerics.h_over_d = {hd:g} is not allowed: the pore "
-            f"water lies at the spacing dx / eps0^(1/{dim}) = "
-            f"{material.eps0 ** (-1.0 / dim):.3g} dx, where the kernel's support "
-            f"{kernels.SUPPORT * hd:.3g} dx holds so few neighbours that the SPH gradient "
-            f"is {c:.2f} of its value (at least {MOMENT_MIN} is needed): set "
-            f"numerics.h_over_d = {fit:g} (a wider kernel, c = "
-            f"{pore_moment(material.eps0, fit, dim):.2f}) or raise eps0",
+            f"{eps0:g} with numerics.h_over_d = {hd:g} is not allowed: the pore water lies "
+            f"at the spacing dx / eps0^(1/{dim}) = {spacing:.3g} dx, where the kernel's "
+            f"support {kernels.SUPPORT * hd:.3g} dx holds so few neighbours that the SPH "
+            f"gradient is {c:.2f} of its value (at least {MOMENT_MIN} is needed): set "
+            f"numerics.h_over_d = {fit:g} (a wider kernel, c = {c_fit:.2f}) or raise eps0",
         )
     return warnings
 

@@ -36,7 +36,7 @@ def lattice_reach(h_over_d: float) -> int:
 
 
 @functools.cache
-def _lattice_offsets(dim: int, reach: int = 3) -> np.ndarray:
+def _lattice_offsets(dim: int, reach: int) -> np.ndarray:
     """|k| for the integer offsets k in [-reach, reach]^D (``lattice_reach``)."""
     k = np.arange(-reach, reach + 1)
     pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim)
