@@ -1,15 +1,19 @@
-"""Neighbour search (jax-md cell lists) and per-step pair geometry.
+"""Neighbour search (cell lists) and per-step pair geometry.
 
-One jax-md Dense neighbour list serves the whole scene. Its point set is the union
+One jax-md Dense neighbour list (``jax_md.partition.NeighborList``) serves the whole
+scene. Its point set is the union
 
     [fluid | wall | thin wall | virtual markers of the boundary particles]
 
-and a custom mask keeps only the pairs some operator uses: a fluid row sees fluid and
-boundary particles (the SPH sums of METHOD.md §3), a marker row sees fluid only (the
-Shepard interpolation of §6), a boundary row sees nothing. Boundary particles and
-markers never move, so the skin test (``dr_threshold``) only fires when fluid has
-moved. The porous markers are not in it: they sit on a lattice, where the kernel sums
-find them by index (``porisph_jax.marker_grid``).
+and only the pairs some operator uses are listed: a fluid row sees fluid and boundary
+particles (the SPH sums of METHOD.md §3), a marker row sees fluid only (the Shepard
+interpolation of §6), a boundary row sees nothing. ``neighbor_fn`` builds it in a cell
+table of the fluid and boundary points, searched for the fluid and marker rows only
+(jax-md's own builder, which searches every row among all points, gives the same rows at
+about six times the cost). Boundary particles and markers never move, so the skin test
+(jax-md's: a point moved by half the skin) only fires when fluid has moved. The porous
+markers are not in it: they sit on a lattice, where the kernel sums find them by index
+(``porisph_jax.marker_grid``).
 
 Thin walls (METHOD.md §8) act as a mask on the pairs, traced only when
 ``facts.thin``: a pair (row, j) is kept only if the segment between the two crosses no
@@ -20,7 +24,9 @@ The porous-marker sums ignore thin walls.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -75,29 +81,178 @@ def union_positions(x, boundary: Boundary, facts: SceneFacts):
     return pts - origin
 
 
-def _mask_fn(facts: SceneFacts):
+@dataclass(frozen=True)
+class CellGrid:
+    """Static cell grid of the neighbour search: ``per_side`` cells of size ``cell`` [m]
+    per dimension (at least ``cutoff`` wide) over the search box, or no grid
+    (``per_side`` None) in a box under three cutoffs wide, where every point is a
+    candidate."""
+
+    cutoff: float
+    per_side: tuple[int, ...] | None
+    cell: tuple[float, ...] | None
+
+    @staticmethod
+    def of(facts: SceneFacts) -> CellGrid:
+        cutoff = kernels.SUPPORT * facts.h + facts.skin
+        box = np.asarray(facts.box, float)
+        if not np.all(cutoff < box / 3.0):
+            return CellGrid(cutoff, None, None)
+        per_side = np.floor(box / cutoff).astype(int)
+        return CellGrid(cutoff, tuple(map(int, per_side)), tuple(map(float, box / per_side)))
+
+    def hash(self, points):
+        """(n,) flat cell index of each point (first coordinate fastest), points outside
+        the box wrapped in."""
+        per_side = np.asarray(self.per_side)
+        cells = jnp.floor(points / jnp.asarray(self.cell, points.dtype)).astype(jnp.int32)
+        return self.flat(jnp.mod(cells, per_side)), cells
+
+    def flat(self, cells):
+        mult = np.cumprod([1, *self.per_side[:-1]]).astype(np.int32)
+        return jnp.sum(cells * mult, axis=-1)
+
+    def near(self, cells):
+        """(n, 3^D) flat indices of the cells around each of ``cells`` (n, D)."""
+        dim = cells.shape[-1]
+        shifts = np.stack(np.meshgrid(*[np.arange(-1, 2)] * dim, indexing="ij"), -1)
+        shifts = shifts.reshape(-1, dim).astype(np.int32)
+        return self.flat(jnp.mod(cells[:, None, :] + shifts, np.asarray(self.per_side)))
+
+
+def cell_table(hashes, n_cells: int, capacity: int):
+    """(n_cells, capacity) the points of each cell in increasing index, then the point
+    count n; and each cell's occupancy (overflow where above ``capacity``)."""
+    n = hashes.shape[0]
+    order = jnp.argsort(hashes, stable=True)
+    sorted_hash = hashes[order]
+    first = jnp.searchsorted(sorted_hash, jnp.arange(n_cells, dtype=hashes.dtype))
+    slot = jnp.arange(n) - first[sorted_hash]
+    table = jnp.full((n_cells, capacity), n, jnp.int32)
+    table = table.at[sorted_hash, slot].set(order.astype(jnp.int32), mode="drop")
+    return table, jnp.bincount(hashes, length=n_cells)
+
+
+def _compact(idx, keep, width: int, fill: int):
+    """(Q, width): each row's kept entries of ``idx`` in order, then ``fill``; and the
+    largest kept count (overflow when above ``width``)."""
+    count = jnp.cumsum(keep, axis=1)
+    slot = jnp.where(keep & (count <= width), count - 1, width)
+    rows = jnp.arange(idx.shape[0])[:, None]
+    out = jnp.full((idx.shape[0], width + 1), fill, jnp.int32).at[rows, slot].set(idx)
+    return out[:, :width], jnp.max(count[:, -1], initial=0)
+
+
+def _search(points, facts: SceneFacts, capacity):
+    """(Q, C) candidates of the query rows (fluid, then markers) in the cell table of
+    capacity ``capacity``, which of them to keep, and the fullest cell (0 without a
+    grid)."""
     nf, npart = facts.n_fluid, facts.n_particles
+    grid = CellGrid.of(facts)
+    queries = jnp.concatenate([points[:nf], points[npart:]])
+    if grid.per_side is None:
+        every = jnp.arange(npart, dtype=jnp.int32)
+        cand, largest = jnp.broadcast_to(every, (queries.shape[0], npart)), 0
+    else:
+        hashes, _ = grid.hash(points[:npart])
+        table, occupancy = cell_table(hashes, math.prod(grid.per_side), capacity)
+        _, cells = grid.hash(queries)
+        cand = table[grid.near(cells).reshape(-1)].reshape(queries.shape[0], -1)
+        largest = jnp.max(occupancy)
+    disp = jax.vmap(jax.vmap(displacement(facts), (None, 0)))
+    j = jnp.minimum(cand, npart - 1)
+    near = (cand < npart) & (jnp.sum(disp(queries, points[j]) ** 2, -1) < grid.cutoff**2)
+    rows = jnp.arange(queries.shape[0])[:, None]
+    return cand, near & jnp.where(rows < nf, cand != rows, cand < nf), largest
 
-    def mask(idx):
-        n_all = idx.shape[0]
-        rows = jnp.arange(n_all)[:, None]
-        keep = jnp.where(rows < nf, idx < npart, (rows >= npart) & (idx < nf))
-        return jnp.where(keep, idx, n_all)
 
-    return mask
+def _build(points, err, facts: SceneFacts, capacity, width: int):
+    """The list of ``points`` with cells of ``capacity`` and rows of ``width``."""
+    nf = facts.n_fluid
+    cand, keep, largest = _search(points, facts, capacity)
+    n_all = points.shape[0]
+    idx, most = _compact(cand, keep, width, n_all)
+    blank = jnp.full((n_all - cand.shape[0], width), n_all, jnp.int32)
+    err = err.update(partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW, most > width)
+    if capacity is not None:
+        err = err.update(partition.PartitionErrorCode.CELL_LIST_OVERFLOW, largest > capacity)
+    return partition.NeighborList(
+        idx=jnp.concatenate([idx[:nf], blank, idx[nf:]]),
+        reference_position=points,
+        error=err,
+        cell_list_capacity=capacity,
+        max_occupancy=width,
+        format=partition.NeighborListFormat.Dense,
+        cell_size=CellGrid.of(facts).cutoff,
+        cell_list_fn=None,
+        update_fn=_Update(facts),
+    )
+
+
+@dataclass(frozen=True)
+class _Update:
+    """``update(points, nbrs)``: rebuilt at the list's capacities if a point moved by
+    half the skin, else unchanged (hashable by its facts, so lists of one scene share
+    their compiled code)."""
+
+    facts: SceneFacts
+
+    def __call__(self, points, nbrs):
+        return _update(points, nbrs, self.facts)
+
+
+@partial(jax.jit, static_argnames="facts")
+def _update(points, nbrs, facts: SceneFacts):
+    def rebuild(nb):
+        return _build(points, nb.error, facts, nb.cell_list_capacity, nb.max_occupancy)
+
+    return jax.lax.cond(needs_rebuild(nbrs, points, facts), rebuild, lambda nb: nb, nbrs)
+
+
+@partial(jax.jit, static_argnames="facts")
+def _fullest_cell(points, facts: SceneFacts):
+    grid = CellGrid.of(facts)
+    hashes, _ = grid.hash(points[: facts.n_particles])
+    return jnp.max(jnp.bincount(hashes, length=math.prod(grid.per_side)))
+
+
+@partial(jax.jit, static_argnames=("facts", "capacity"))
+def _most_neighbours(points, facts: SceneFacts, capacity):
+    cand, keep, _ = _search(points, facts, capacity)
+    return jnp.max(jnp.sum(keep, axis=1), initial=0), cand.shape[1]
+
+
+_build_jit = jax.jit(_build, static_argnames=("facts", "capacity", "width"))
+
+
+def _allocate(points, facts: SceneFacts, capacity_multiplier: float):
+    """A list sized for ``points``: cells and rows ``capacity_multiplier`` times the
+    fullest."""
+    capacity = None
+    if CellGrid.of(facts).per_side is not None:
+        capacity = int(int(_fullest_cell(points, facts)) * capacity_multiplier)
+    most, n_cand = _most_neighbours(points, facts, capacity)
+    width = min(int(int(most) * capacity_multiplier), n_cand, max(points.shape[0] - 1, 1))
+    err = partition.PartitionError(jnp.zeros((), jnp.uint8))
+    return _build_jit(points, err, facts, capacity, width)
 
 
 def neighbor_fn(facts: SceneFacts, capacity_multiplier: float = 1.3):
-    """jax-md neighbour-list builder for the scene, cutoff 2 hk plus ``facts.skin``."""
-    return partition.neighbor_list(
-        displacement(facts),
-        np.asarray(facts.box),
-        r_cutoff=kernels.SUPPORT * facts.h,
-        dr_threshold=facts.skin,
-        capacity_multiplier=capacity_multiplier,
-        custom_mask_function=_mask_fn(facts),
-        format=partition.NeighborListFormat.Dense,
-    )
+    """Neighbour-list builder for the scene's union point set, cutoff 2 hk plus
+    ``facts.skin``: a ``jax_md.partition.NeighborListFns`` whose lists are jax-md
+    Dense ``NeighborList``s (module docstring).
+
+    Only the rows that list something are searched (fluid rows: fluid and boundary
+    points; marker rows: fluid points), in a cell table of the fluid and boundary points
+    alone; a row lists its neighbours cell by cell (the 3^D cells in a fixed order),
+    in increasing index within a cell, so the order does not depend on the capacities
+    (a reallocated list orders its rows as before). jax-md's own builder searches every
+    row in a cell list of all points, whose capacity the markers double where they
+    overlay the fluid near a wall: the same pairs (tests/test_neighbors.py) at about
+    six times the rebuild's cost (docs/performance.md).
+    """
+    allocate = partial(_allocate, facts=facts, capacity_multiplier=capacity_multiplier)
+    return partition.NeighborListFns(allocate, _Update(facts))
 
 
 def update(nbrs, x, boundary: Boundary, facts: SceneFacts):

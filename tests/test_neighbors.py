@@ -1,4 +1,5 @@
-"""The jax-md neighbour list of ``neighbors.neighbor_fn`` against brute force.
+"""The neighbour list of ``neighbors.neighbor_fn`` against brute force and against
+jax-md's own builder.
 
 Rows of the union point set [fluid | wall | markers]: a fluid row must list exactly its
 fluid and wall neighbours within the cutoff, a marker row exactly its fluid neighbours, a
@@ -11,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax_md import partition
 
 from porisph_jax import config, kernels, neighbors
 from porisph_jax.scene import build_scene
@@ -179,6 +181,7 @@ def test_overflow_is_flagged_when_particles_are_packed(tank):
     packed = x.at[:nf].set(centre + 0.5 * (xf - centre))
     new = update(nbrs, neighbors.union_positions(packed, scene.boundary, facts))
     assert bool(neighbors.overflowed(new))
+    assert int(new.error.code) & partition.PartitionErrorCode.CELL_LIST_OVERFLOW  # cells too
     assert not bool(neighbors.overflowed(nbrs))
     # a fresh allocation fits again
     fresh = neighbors.neighbor_fn(facts).allocate(
@@ -266,3 +269,69 @@ def test_periodic_list_matches_brute_force_across_the_boundary(periodic):
     corner = int(np.argmin(np.sum(np.asarray(x), axis=1)))
     rij = pairs.rij[corner][pairs.valid[corner]]
     assert np.any(np.all(rij > 0, axis=1)) and np.any(np.all(rij < 0, axis=1))
+
+
+def jax_md_list(facts, points):
+    """jax-md's own Dense builder over all the points, with the scene's row rules as its
+    mask (fluid rows: fluid and boundary; marker rows: fluid; boundary rows: none)."""
+    nf, npart = facts.n_fluid, facts.n_particles
+
+    def mask(idx):
+        rows = jnp.arange(idx.shape[0])[:, None]
+        keep = jnp.where(rows < nf, idx < npart, (rows >= npart) & (idx < nf))
+        return jnp.where(keep, idx, idx.shape[0])
+
+    fns = partition.neighbor_list(
+        neighbors.displacement(facts),
+        np.asarray(facts.box),
+        r_cutoff=kernels.SUPPORT * facts.h,
+        dr_threshold=facts.skin,
+        capacity_multiplier=1.3,
+        custom_mask_function=mask,
+        format=partition.NeighborListFormat.Dense,
+    )
+    return fns.allocate(points)
+
+
+def assert_same_rows(a, b, n_all):
+    for i in range(a.shape[0]):
+        assert sorted(listed(a, i, n_all)) == sorted(listed(b, i, n_all)), f"row {i}"
+
+
+@pytest.mark.parametrize(
+    "make",
+    [_tank_scene, lambda: _periodic_scene(n=16), lambda: _periodic_scene(n=8)],
+    ids=["tank", "periodic-cells", "periodic-all-pairs"],
+)
+def test_same_rows_as_jax_md_builder_before_and_after_a_rebuild(make):
+    scene = make()
+    facts = scene.facts
+    rng = np.random.default_rng(1)
+    x = np.asarray(scene.particles.x).copy()
+    x[: facts.n_fluid] += rng.uniform(-0.3, 0.3, x[: facts.n_fluid].shape) * D
+    points = neighbors.union_positions(jnp.asarray(x), scene.boundary, facts)
+    ours = neighbors.neighbor_fn(facts).allocate(points)
+    ref = jax_md_list(facts, points)
+    assert ours.idx.shape == ref.idx.shape  # the same width: int(1.3 x most neighbours)
+    n_all = points.shape[0]
+    assert_same_rows(np.asarray(ours.idx), np.asarray(ref.idx), n_all)
+    x[: facts.n_fluid] += rng.uniform(-1.0, 1.0, x[: facts.n_fluid].shape) * facts.skin
+    moved = neighbors.union_positions(jnp.asarray(x), scene.boundary, facts)
+    rebuilt = update(ours, moved)
+    assert not bool(neighbors.overflowed(rebuilt))
+    np.testing.assert_array_equal(rebuilt.reference_position, moved)
+    assert_same_rows(np.asarray(rebuilt.idx), np.asarray(update(ref, moved).idx), n_all)
+
+
+def test_row_order_does_not_depend_on_the_capacities(tank):
+    """A reallocated list (larger cells and rows) orders every row as before, so a run
+    that reallocated sums its pairs in the same order as one that did not."""
+    scene, x, nbrs, points = tank
+    wide = neighbors.neighbor_fn(scene.facts, capacity_multiplier=2.0).allocate(
+        neighbors.union_positions(x, scene.boundary, scene.facts)
+    )
+    assert wide.cell_list_capacity > nbrs.cell_list_capacity
+    k = nbrs.idx.shape[1]
+    assert wide.idx.shape[1] > k
+    np.testing.assert_array_equal(np.asarray(wide.idx)[:, :k], np.asarray(nbrs.idx))
+    assert np.all(np.asarray(wide.idx)[:, k:] == points.shape[0])
