@@ -9,11 +9,11 @@ and only the pairs some operator uses are listed: a fluid row sees fluid and bou
 particles (the SPH sums of METHOD.md §3), a marker row sees fluid only (the Shepard
 interpolation of §6), a boundary row sees nothing. ``neighbor_fn`` builds it in a cell
 table of the fluid and boundary points, searched for the fluid and marker rows only
-(jax-md's own builder, which searches every row among all points, gives the same rows at
-about six times the cost). Boundary particles and markers never move, so the skin test
-(jax-md's: a point moved by half the skin) only fires when fluid has moved. The porous
-markers are not in it: they sit on a lattice, where the kernel sums find them by index
-(``porisph_jax.marker_grid``).
+(jax-md's own builder, which searches every row among all points, gives the same rows;
+a rebuild on its own costs it about six times as much, docs/performance.md). Boundary
+particles and markers never move, so the skin test (jax-md's: a point moved by half
+the skin) only fires when fluid has moved. The porous markers are not in it: they sit
+on a lattice, where the kernel sums find them by index (``porisph_jax.marker_grid``).
 
 Thin walls (METHOD.md §8) act as a mask on the pairs, traced only when
 ``facts.thin``: a pair (row, j) is kept only if the segment between the two crosses no
@@ -248,8 +248,8 @@ def neighbor_fn(facts: SceneFacts, capacity_multiplier: float = 1.3):
     in increasing index within a cell, so the order does not depend on the capacities
     (a reallocated list orders its rows as before). jax-md's own builder searches every
     row in a cell list of all points, whose capacity the markers double where they
-    overlay the fluid near a wall: the same pairs (tests/test_neighbors.py) at about
-    six times the rebuild's cost (docs/performance.md).
+    overlay the fluid near a wall: the same pairs (tests/test_neighbors.py); its rebuild
+    alone costs about six times as much (less inside the step: docs/performance.md).
     """
     allocate = partial(_allocate, facts=facts, capacity_multiplier=capacity_multiplier)
     return partition.NeighborListFns(allocate, _Update(facts))
