@@ -16,7 +16,6 @@ Prints (and writes) one JSON object: ms per step each way, rebuilds, row widths.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 
@@ -62,8 +61,7 @@ def main() -> None:
     job.enable_dtype(base)
     runs = {}
     for name, skin in (("case_skin", base.numerics.skin), ("zero_skin", 1e-9)):
-        cfg = dataclasses.replace(base, numerics=dataclasses.replace(base.numerics, skin=skin))
-        runs[name] = chunk_ms(cfg, args.steps, args.repeats)
+        runs[name] = chunk_ms(base.override({"numerics.skin": skin}), args.steps, args.repeats)
     extra = runs["zero_skin"]["rebuilds"] - runs["case_skin"]["rebuilds"]
     delta = runs["zero_skin"]["ms_per_step"] - runs["case_skin"]["ms_per_step"]
     out = {

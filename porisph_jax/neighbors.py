@@ -168,8 +168,13 @@ def _search(points, facts: SceneFacts, capacity):
 
 def _build(points, err, facts: SceneFacts, capacity, width: int):
     """The list of ``points`` with cells of ``capacity`` and rows of ``width``."""
+    return _assemble(points, _search(points, facts, capacity), err, facts, capacity, width)
+
+
+def _assemble(points, found, err, facts: SceneFacts, capacity, width: int):
+    """The list from the search's ``found`` = (candidates, keep, fullest cell)."""
     nf = facts.n_fluid
-    cand, keep, largest = _search(points, facts, capacity)
+    cand, keep, largest = found
     n_all = points.shape[0]
     idx, most = _compact(cand, keep, width, n_all)
     blank = jnp.full((n_all - cand.shape[0], width), n_all, jnp.int32)
@@ -216,25 +221,22 @@ def _fullest_cell(points, facts: SceneFacts):
     return jnp.max(jnp.bincount(hashes, length=math.prod(grid.per_side)))
 
 
-@partial(jax.jit, static_argnames=("facts", "capacity"))
-def _most_neighbours(points, facts: SceneFacts, capacity):
-    cand, keep, _ = _search(points, facts, capacity)
-    return jnp.max(jnp.sum(keep, axis=1), initial=0), cand.shape[1]
-
-
-_build_jit = jax.jit(_build, static_argnames=("facts", "capacity", "width"))
+_search_jit = jax.jit(_search, static_argnames=("facts", "capacity"))
+_assemble_jit = jax.jit(_assemble, static_argnames=("facts", "capacity", "width"))
 
 
 def _allocate(points, facts: SceneFacts, capacity_multiplier: float):
     """A list sized for ``points``: cells and rows ``capacity_multiplier`` times the
-    fullest."""
+    fullest (one search, compiled: a new scene costs one compilation, not one per op)."""
     capacity = None
     if CellGrid.of(facts).per_side is not None:
         capacity = int(int(_fullest_cell(points, facts)) * capacity_multiplier)
-    most, n_cand = _most_neighbours(points, facts, capacity)
-    width = min(int(int(most) * capacity_multiplier), n_cand, max(points.shape[0] - 1, 1))
+    found = _search_jit(points, facts, capacity)
+    cand, keep, _ = found
+    most = int(jnp.max(jnp.sum(keep, axis=1), initial=0))
+    width = min(int(most * capacity_multiplier), cand.shape[1], max(points.shape[0] - 1, 1))
     err = partition.PartitionError(jnp.zeros((), jnp.uint8))
-    return _build_jit(points, err, facts, capacity, width)
+    return _assemble_jit(points, found, err, facts, capacity, width)
 
 
 def neighbor_fn(facts: SceneFacts, capacity_multiplier: float = 1.3):
