@@ -42,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from porisph_jax import calibrate as cal  # noqa: E402
-from porisph_jax import cases, job, sweep  # noqa: E402
+from porisph_jax import cases, job, sweep, xla_options  # noqa: E402
 from porisph_jax import differentiable as dj  # noqa: E402
 from porisph_jax.config import load_config  # noqa: E402
 from porisph_jax.scene import build_scene  # noqa: E402
@@ -78,8 +78,8 @@ def _timed(fn, *args):
 
 def _check_derivatives(f, theta, name):
     theta = np.asarray(theta, float)
-    fwd_fn = jax.jit(jax.jacfwd(lambda th: (lambda v: (v, v))(f(th)), has_aux=True))
-    rev_fn = jax.jit(jax.grad(f))
+    fwd_fn = xla_options.jit(jax.jacfwd(lambda th: (lambda v: (v, v))(f(th)), has_aux=True))
+    rev_fn = xla_options.jit(jax.grad(f))
     (fwd, _), t_fwd = _timed(fwd_fn, jnp.asarray(theta))
     rev, t_rev = _timed(rev_fn, jnp.asarray(theta))
     fd = []
@@ -198,9 +198,9 @@ def _gradient_fns(model):
         return jnp.sum(out.records[:, 0]) + jnp.sum(out.records[:, 1])
 
     return {
-        "reverse": jax.jit(jax.grad(f)),
-        "forward": jax.jit(jax.jacfwd(f)),
-        "value": jax.jit(f),
+        "reverse": xla_options.jit(jax.grad(f)),
+        "forward": xla_options.jit(jax.jacfwd(f)),
+        "value": xla_options.jit(f),
     }
 
 
@@ -255,7 +255,7 @@ def memory(dx: float, timed_steps: int, every: int) -> dict:
             "wall_s_1000_steps_scaled": t * 1000 / timed_steps,
         }
         print(key, timing[key], flush=True)
-    stats = jax.jit(model.outputs)(theta).stats
+    stats = xla_options.jit(model.outputs)(theta).stats
     dj.check(stats)
     out["timing"] = timing
     out["timed_steps"] = timed_steps

@@ -19,7 +19,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from porisph_jax import cases, neighbors, simulate  # noqa: E402
+from porisph_jax import cases, neighbors, simulate, xla_options  # noqa: E402
 from porisph_jax.scene import build_scene  # noqa: E402
 
 
@@ -28,7 +28,7 @@ def chunk_ms(scene, steps=50, repeats=5) -> float:
     nbrs = neighbors.neighbor_fn(f).allocate(
         neighbors.union_positions(scene.particles.x, scene.boundary, f)
     )
-    fn = jax.jit(simulate.make_chunk(f, steps))
+    fn = xla_options.jit(simulate.make_chunk(f, steps))
     compiled = fn.lower(scene.particles, nbrs, scene.boundary, scene.params).compile()
     times = []
     for _ in range(repeats):

@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT / "examples" / "calibration"))
 from liu1999_obs import observation_text  # noqa: E402
 
 from porisph_jax import calibrate as cal  # noqa: E402
-from porisph_jax import cases, job  # noqa: E402
+from porisph_jax import cases, job, xla_options  # noqa: E402
 from porisph_jax.cases import liu1999  # noqa: E402
 from porisph_jax.scene import build_scene  # noqa: E402
 
@@ -91,10 +91,10 @@ def derivative_check(cfg, folder) -> dict:
     obs = cal.parse_observations(tomllib.loads(observation_text(folder, [0.4, 0.8])))
     model = cal.build_model(build_scene(cfg), obs)
     res = cal.make_residuals(model, obs)
-    f = jax.jit(lambda th: res(th)[0])
+    f = xla_options.jit(lambda th: res(th)[0])
     theta = jnp.array([1.0, 1.0])
     r = np.asarray(f(theta))
-    jac = np.asarray(jax.jit(jax.jacfwd(f))(theta))
+    jac = np.asarray(xla_options.jit(jax.jacfwd(f))(theta))
     out = {"misfit": 0.5 * float(r @ r), "forward_norm": np.linalg.norm(jac, axis=0).tolist()}
     for h in (1e-3, 3e-2, 1e-1):
         cols = [

@@ -37,7 +37,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import _sparsetools
 
-from porisph_jax import cases, free_surface, io, job, kernels, neighbors, ppe
+from porisph_jax import cases, free_surface, io, job, kernels, neighbors, ppe, xla_options
 from porisph_jax.scene import build_scene
 
 
@@ -106,7 +106,7 @@ def cell_ordered(scene):
 def repeated_matvec(inner: int):
     """Compiled ``v -> M^inner v`` (scaled each time), the way CG applies M."""
 
-    @jax.jit
+    @xla_options.jit
     def run(system, v):
         scale = jnp.asarray(1.0, v.dtype) / jnp.max(system.diag)
         return jax.lax.fori_loop(0, inner, lambda _, p: scale * ppe.matvec(system, p), v)
@@ -151,7 +151,7 @@ def main():
         "matrix_free_cell_order": scene_system(cell_ordered(scene)),
     }
     loop = repeated_matvec(args.inner)
-    one = jax.jit(ppe.matvec)
+    one = xla_options.jit(ppe.matvec)
     runs = {k: (lambda s=s: loop(s, v).block_until_ready()) for k, s in variants.items()}
 
     def calls():
@@ -159,7 +159,7 @@ def main():
             one(system, v).block_until_ready()
 
     runs["matrix_free_call"] = calls
-    squeeze = jax.jit(compact_rows, static_argnums=2)
+    squeeze = xla_options.jit(compact_rows, static_argnums=2)
     width = variants["matrix_free_compact"].j.shape[1]
 
     def compaction():  # counted per application, like the others: divide by inner
@@ -198,7 +198,7 @@ def main():
         "machine": job.machine(),
     }
     if args.json:
-        io.atomic_write_text(args.json, json.dumps(io.jsonable(out), indent=2))
+        io.write_json(args.json, out)
     print(json.dumps(out, indent=2))
 
 

@@ -22,7 +22,7 @@ import time
 import jax
 import numpy as np
 
-from porisph_jax import cases, io, job, neighbors, simulate
+from porisph_jax import cases, io, job, neighbors, simulate, xla_options
 from porisph_jax.scene import build_scene
 
 
@@ -34,7 +34,7 @@ def chunk_ms(cfg, steps: int, repeats: int) -> dict:
         neighbors.union_positions(scene.particles.x, scene.boundary, f)
     )
     args = (scene.particles, nbrs, scene.boundary, scene.params)
-    compiled = jax.jit(simulate.make_chunk(f, steps)).lower(*args).compile()
+    compiled = xla_options.jit(simulate.make_chunk(f, steps)).lower(*args).compile()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -75,7 +75,7 @@ def main() -> None:
         "machine": job.machine(),
     }
     if args.json:
-        io.atomic_write_text(args.json, json.dumps(io.jsonable(out), indent=2))
+        io.write_json(args.json, out)
     print(json.dumps(out, indent=2))
 
 

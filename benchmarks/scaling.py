@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import cases, io, job, neighbors, simulate
+from porisph_jax import cases, io, job, neighbors, simulate, xla_options
 from porisph_jax.scene import build_scene
 
 
@@ -52,7 +52,7 @@ def timed_chunk(scene, particles, nbrs, steps: int, repeats: int):
     args = (particles, nbrs, scene.boundary, scene.params)
     key = (scene.facts, steps)
     if key not in _COMPILED:
-        fn = jax.jit(simulate.make_chunk(scene.facts, steps))
+        fn = xla_options.jit(simulate.make_chunk(scene.facts, steps))
         _COMPILED[key] = fn.lower(*args).compile()
     compiled = _COMPILED[key]
     times, out = [], None
@@ -131,7 +131,7 @@ def main():
     }
     out["passed"] = out["slope_step"] <= out["target_step_slope"]
     if args.json:
-        io.atomic_write_text(args.json, json.dumps(io.jsonable(out), indent=2))
+        io.write_json(args.json, out)
     print(json.dumps({k: v for k, v in out.items() if k != "sizes"}, indent=2))
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from porisph_jax import config, io, job, neighbors, simulate  # noqa: E402
+from porisph_jax import config, io, job, neighbors, simulate, xla_options  # noqa: E402
 from porisph_jax.scene import build_scene  # noqa: E402
 
 
@@ -31,7 +31,7 @@ def measure(cfg, repeats: int, steps: int = 20) -> dict:
     x0 = neighbors.union_positions(scene.particles.x, scene.boundary, f)
     nbrs = neighbors.neighbor_fn(f).allocate(x0)
     args = (scene.particles, nbrs, scene.boundary, scene.params)
-    compiled = jax.jit(simulate.make_chunk(f, steps)).lower(*args).compile()
+    compiled = xla_options.jit(simulate.make_chunk(f, steps)).lower(*args).compile()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -23,7 +23,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from porisph_jax import cases, config, neighbors, simulate  # noqa: E402
+from porisph_jax import cases, config, neighbors, simulate, xla_options  # noqa: E402
 from porisph_jax.scene import build_scene  # noqa: E402
 
 
@@ -32,7 +32,7 @@ def compiled_chunk(scene, steps):
     nbrs = neighbors.neighbor_fn(f).allocate(
         neighbors.union_positions(scene.particles.x, scene.boundary, f)
     )
-    fn = jax.jit(simulate.make_chunk(f, steps))
+    fn = xla_options.jit(simulate.make_chunk(f, steps))
     args = (scene.particles, nbrs, scene.boundary, scene.params)
     return fn.lower(*args).compile(), args
 

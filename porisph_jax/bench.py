@@ -195,7 +195,7 @@ def write(
     readme: str | Path | None = "README.md",
 ) -> str:
     """Write the records (JSON), the table (docs/benchmarks.md, README) and the plots."""
-    io.atomic_write_text(results, json.dumps(io.jsonable({"records": records}), indent=2))
+    io.write_json(results, {"records": records})
     text = table(records)
     docs = Path(docs)
     plots = [
@@ -293,7 +293,7 @@ def scene3d_main(argv=None) -> int:
             file=sys.stderr,
             flush=True,
         )
-        io.atomic_write_text(args.out, json.dumps(io.jsonable({"records": records}), indent=2))
+        io.write_json(args.out, {"records": records})
     return 0
 
 

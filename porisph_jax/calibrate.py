@@ -48,6 +48,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from porisph_jax import differentiable as dj
+from porisph_jax import xla_options
 from porisph_jax.config import ConfigError
 from porisph_jax.simulate import steps_to
 from porisph_jax.state import Scene
@@ -368,7 +369,7 @@ def predict(scene: Scene, obs: Observations, values: dict) -> np.ndarray:
             out = m.outputs(th)
             return model_values(out.records, m.times, obs), out.stats
 
-        return jax.jit(fn)
+        return xla_options.jit(fn)
 
     out, _ = dj.run(model, make, theta)
     return np.asarray(out)
@@ -578,7 +579,7 @@ def calibrate(
             r, stats = res(jnp.exp(z))
             return r, (r, dj.health(stats))
 
-        fn = jax.jit(jax.jacfwd(with_aux, has_aux=True))
+        fn = xla_options.jit(jax.jacfwd(with_aux, has_aux=True))
 
         def call(z):
             jz, (r, stats) = fn(z)
@@ -593,7 +594,7 @@ def calibrate(
             r, stats = res(jnp.exp(z))
             return r, dj.health(stats)
 
-        return jax.jit(call)
+        return xla_options.jit(call)
 
     jac_of, res_of = dj.memo(make_jac), dj.memo(make_res)
 
@@ -670,7 +671,7 @@ def _lbfgs(holder, obs, z0, lo, hi, max_iter, tol, t0, history, max_evals):
             f, stats = misfit(jnp.exp(z))
             return f, dj.health(stats)
 
-        fn = jax.jit(jax.value_and_grad(f_of_z, has_aux=True))
+        fn = xla_options.jit(jax.value_and_grad(f_of_z, has_aux=True))
 
         def call(z):
             (f, stats), g = fn(z)

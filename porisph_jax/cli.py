@@ -132,7 +132,7 @@ def _calibrate(args) -> int:
         return 1
     summary = res.summary()
     if args.json:
-        io.atomic_write_text(args.json, json.dumps(io.jsonable(summary), indent=2))
+        io.write_json(args.json, summary)
     for key, v in summary["parameters"].items():
         print(
             f"{key}: {v['initial']:.6g} -> {v['fitted']:.6g} (std error {v['std_error']:.3g}, "

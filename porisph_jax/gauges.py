@@ -35,11 +35,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import kernels, marker_grid, neighbors, operators, porosity
+from porisph_jax import kernels, marker_grid, neighbors, operators, porosity, xla_options
 from porisph_jax.state import Scene
 from porisph_jax.step import scene_medium
 
@@ -97,7 +96,7 @@ def make_probe(scene: Scene, points, datum: float):
     pts = jnp.asarray(np.asarray(points, float).reshape(-1, facts.dim), scene.particles.x.dtype)
     walls = boundary.thin if facts.thin else None
 
-    @jax.jit
+    @xla_options.jit
     def probe(particles, nbrs):
         x = particles.x
         eps = scene_medium(x, boundary, params, facts).eps

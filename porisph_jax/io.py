@@ -590,8 +590,14 @@ def write_summary(
     objects, paths strings; NaN and +-inf become the strings "nan", "inf", "-inf" so the
     file stays valid JSON. Raises ``TypeError`` naming the key of a value it cannot convert.
     """
-    text = json.dumps(jsonable(summary), indent=2, allow_nan=False) + "\n"
-    return atomic_write_text(Path(out_dir) / filename, text)
+    return write_json(Path(out_dir) / filename, summary)
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> Path:
+    """Write ``obj`` to ``path`` atomically as indented strict JSON (``jsonable``: the
+    conversions of ``write_summary``); records, benchmarks and sweeps use it."""
+    text = json.dumps(jsonable(obj), indent=2, allow_nan=False) + "\n"
+    return atomic_write_text(path, text)
 
 
 def read_summary(out_dir: str | os.PathLike, *, filename: str = "summary.json") -> dict:

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import basins, checkpoint, gauges, io, neighbors, simulate, timestep
+from porisph_jax import basins, checkpoint, gauges, io, neighbors, simulate, timestep, xla_options
 from porisph_jax.config import SceneConfig
 from porisph_jax.scene import build_scene
 
@@ -78,6 +78,7 @@ def machine() -> dict:
         "jax": jax.__version__,
         "device": str(jax.devices()[0]),
         "python": platform.python_version(),
+        "xla_cpu_ynn_fusions": xla_options.ynn_fusions(),  # off by default (xla_options)
     }
 
 
@@ -87,7 +88,7 @@ def rebuild_seconds(scene) -> float:
     nfn = neighbors.neighbor_fn(facts)
     x0 = neighbors.union_positions(scene.particles.x, scene.boundary, facts)
     nbrs = nfn.allocate(x0)
-    update = jax.jit(lambda x, nb: nb.update(x).idx)
+    update = xla_options.jit(lambda x, nb: nb.update(x).idx)
     shift = jnp.zeros_like(x0).at[: facts.n_fluid].add(facts.skin + 0.1 * facts.dx)
     x1 = x0 + shift
     for x in (x0, x1):

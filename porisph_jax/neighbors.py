@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition, space
 
-from porisph_jax import kernels
+from porisph_jax import kernels, xla_options
 from porisph_jax.state import Boundary, SceneFacts, ThinWalls, _pytree
 
 Array = jax.Array
@@ -206,7 +206,7 @@ class _Update:
         return _update(points, nbrs, self.facts)
 
 
-@partial(jax.jit, static_argnames="facts")
+@partial(xla_options.jit, static_argnames="facts")
 def _update(points, nbrs, facts: SceneFacts):
     def rebuild(nb):
         return _build(points, nb.error, facts, nb.cell_list_capacity, nb.max_occupancy)
@@ -214,15 +214,15 @@ def _update(points, nbrs, facts: SceneFacts):
     return jax.lax.cond(needs_rebuild(nbrs, points, facts), rebuild, lambda nb: nb, nbrs)
 
 
-@partial(jax.jit, static_argnames="facts")
+@partial(xla_options.jit, static_argnames="facts")
 def _fullest_cell(points, facts: SceneFacts):
     grid = CellGrid.of(facts)
     hashes, _ = grid.hash(points[: facts.n_particles])
     return jnp.max(jnp.bincount(hashes, length=math.prod(grid.per_side)))
 
 
-_search_jit = jax.jit(_search, static_argnames=("facts", "capacity"))
-_assemble_jit = jax.jit(_assemble, static_argnames=("facts", "capacity", "width"))
+_search_jit = xla_options.jit(_search, static_argnames=("facts", "capacity"))
+_assemble_jit = xla_options.jit(_assemble, static_argnames=("facts", "capacity", "width"))
 
 
 def _allocate(points, facts: SceneFacts, capacity_multiplier: float):

@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from porisph_jax import piping, ppe
+from porisph_jax import piping, ppe, xla_options
 from porisph_jax.geometry import Box, Polygon, ThinWall
 from porisph_jax.operators import safe_norm
 from porisph_jax.piping import _xp
@@ -448,7 +448,7 @@ def picard(st: Stencil, h, a, b, g, tol, relax, cg_rtol, max_picard: int, cg_max
     return phi, (n, change, its, res, history)
 
 
-@partial(jax.jit, static_argnames=("max_picard", "cg_maxiter"))
+@partial(xla_options.jit, static_argnames=("max_picard", "cg_maxiter"))
 def steady(st: Stencil, h, a, b, g, tol, relax, cg_rtol, *, max_picard: int, cg_maxiter: int):
     """:func:`picard`, then on its phi: K, grad phi, the face fluxes and the residual of
     :func:`linear_residual`, in one compiled function. Returns (fields, stats)."""

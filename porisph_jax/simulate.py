@@ -26,7 +26,7 @@ import jax
 import numpy as np
 from jax import lax
 
-from porisph_jax import neighbors
+from porisph_jax import neighbors, xla_options
 from porisph_jax.state import Particles, Scene, StepStats
 from porisph_jax.step import make_step
 
@@ -253,7 +253,7 @@ def run(
         nonlocal compile_s
         key = (n, nb.idx.shape)
         if key not in compiled:
-            fn = jax.jit(make_chunk(facts, n, medium_fn))
+            fn = xla_options.jit(make_chunk(facts, n, medium_fn))
             t0 = time.perf_counter()
             compiled[key] = fn.lower(particles, nb, boundary, params).compile()
             compile_s += time.perf_counter() - t0
@@ -299,7 +299,13 @@ def run(
         if stats.nonfinite.any():
             k = int(np.argmax(stats.nonfinite > 0)) + 1
             message = _describe_failure(
-                jax.jit(make_step(facts, medium_fn)), particles, nbrs, boundary, params, facts, k
+                xla_options.jit(make_step(facts, medium_fn)),
+                particles,
+                nbrs,
+                boundary,
+                params,
+                facts,
+                k,
             )
             raise SimulationError(
                 f"{message}; the last good state (step {int(particles.step)}) is kept",

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import csv
 import itertools
-import json
 import time
 from io import StringIO
 from pathlib import Path
@@ -31,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from porisph_jax import differentiable as dj
-from porisph_jax import io, job
+from porisph_jax import io, job, xla_options
 from porisph_jax.config import ConfigError, SceneConfig
 from porisph_jax.scene import build_scene
 from porisph_jax.simulate import steps_to
@@ -99,9 +98,9 @@ def batch_outputs(model: dj.Model, thetas, batched: bool = True):
 
         t0 = time.perf_counter()
         if batched:
-            fn = jax.jit(many).lower(thetas).compile()
+            fn = xla_options.jit(many).lower(thetas).compile()
         else:
-            single = jax.jit(one).lower(thetas[0]).compile()
+            single = xla_options.jit(one).lower(thetas[0]).compile()
 
             def fn(th):
                 outs = [single(th[b]) for b in range(th.shape[0])]
@@ -269,8 +268,8 @@ def write(results: list[dict], out: str | Path) -> Path:
         folder = out / f"variant_{i:03d}"
         folder.mkdir(exist_ok=True)
         name = "sweep_summary.json" if "job" in res else "summary.json"
-        io.atomic_write_text(folder / name, json.dumps(io.jsonable(res), indent=2))
-    io.atomic_write_text(out / "sweep.json", json.dumps(io.jsonable(results), indent=2))
+        io.write_json(folder / name, res)
+    io.write_json(out / "sweep.json", results)
     keys = list(results[0]["values"]) if results else []
     scalars = []  # over every variant: a failed one has none (an empty cell)
     for res in results:
