@@ -15,17 +15,19 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from porisph_jax import operators
+from porisph_jax import operators, small_linalg
 from porisph_jax.state import _pytree
 
 LAMBDA_SURFACE = 0.20
 LAMBDA_INTERIOR = 0.75
+SCOPE = "free_surface"  # the name scope of the detection's equations (a scene without a
+# free surface traces none: tests/test_step.py)
 
 
 def smallest_eigenvalue(lmat):
     """Smallest eigenvalue of the symmetric part of L, shape (R,)."""
     sym = 0.5 * (lmat + jnp.swapaxes(lmat, -1, -2))
-    return jnp.linalg.eigvalsh(sym)[..., 0]
+    return small_linalg.smallest_symmetric_eigenvalue(sym)
 
 
 def outward_normal(lmat, vol_all, pairs, lam):
@@ -34,7 +36,7 @@ def outward_normal(lmat, vol_all, pairs, lam):
     ok = lam > 1e-3
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
     safe = jnp.where(ok[:, None, None], lmat, eye)
-    vec = -jnp.linalg.solve(safe, gsum[..., None])[..., 0]
+    vec = -small_linalg.solve(safe, gsum)
     norm = operators.safe_norm(vec)
     has = norm > 0.0
     return jnp.where(has[:, None], vec / jnp.where(has, norm, 1.0)[:, None], 0.0)
@@ -55,14 +57,22 @@ class SurfaceGeometry:
 
 def surface_geometry(vol_all, pairs) -> SurfaceGeometry:
     """L_i, lambda_i and n_i of the rows, computed once per step."""
-    lmat = operators.correction_matrix(vol_all, pairs)
-    lam = smallest_eigenvalue(lmat)
-    return SurfaceGeometry(lmat=lmat, lam=lam, normal=outward_normal(lmat, vol_all, pairs, lam))
+    with jax.named_scope(SCOPE):
+        lmat = operators.correction_matrix(vol_all, pairs)
+        lam = smallest_eigenvalue(lmat)
+        normal = outward_normal(lmat, vol_all, pairs, lam)
+    return SurfaceGeometry(lmat=lmat, lam=lam, normal=normal)
 
 
 def detect(vol_all, pairs, eps_rows, facts, geometry: SurfaceGeometry | None = None):
     """Boolean (R,) free-surface flag for the fluid rows (§7)."""
     geometry = geometry if geometry is not None else surface_geometry(vol_all, pairs)
+    with jax.named_scope(SCOPE):
+        return _umbrella(geometry, pairs, eps_rows, facts)
+
+
+def _umbrella(geometry: SurfaceGeometry, pairs, eps_rows, facts):
+    """The thresholds on lambda_i and the umbrella scan of :func:`detect`."""
     lam, normal = geometry.lam, geometry.normal
     big_h = facts.h / eps_rows ** (1.0 / facts.dim)
     xji = -pairs.rij

@@ -22,7 +22,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from porisph_jax import kernels
+from porisph_jax import kernels, small_linalg
 
 
 def safe_norm(v):
@@ -171,7 +171,7 @@ def gradient_renormalised(phi_rows, phi_all, vol_all, pairs):
     lmat = correction_matrix(vol_all, pairs)
     dphi = gather(phi_all, pairs) - phi_rows[:, None]
     raw = jnp.sum((gather(vol_all, pairs) * dphi)[..., None] * pairs.gw, axis=1)
-    ok = jnp.abs(jnp.linalg.det(lmat)) > 1e-6
+    ok = jnp.abs(small_linalg.det(lmat)) > 1e-6
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
     safe = jnp.where(ok[:, None, None], lmat, eye)
-    return jnp.where(ok[:, None], jnp.linalg.solve(safe, raw[..., None])[..., 0], raw)
+    return jnp.where(ok[:, None], small_linalg.solve(safe, raw), raw)

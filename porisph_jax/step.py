@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from porisph_jax import boundary as bc
-from porisph_jax import free_surface, kernels, neighbors, operators, porosity, ppe
+from porisph_jax import free_surface, kernels, neighbors, operators, porosity, ppe, small_linalg
 from porisph_jax.porosity import Medium, open_water
 from porisph_jax.state import Boundary, Params, Particles, SceneFacts, StepStats
 
@@ -100,11 +100,11 @@ def renormalised_pressure_gradient(grad, lmat, moment, interior):
     and water landing on fine sand (D50 = 0.1 mm, robustness case) blows up with it
     (CFL 3.1 at step 338) where the symmetric form stays stable.
     """
-    ok = interior & (jnp.linalg.det(lmat) > DET_MIN)
+    ok = interior & (small_linalg.det(lmat) > DET_MIN)
     eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
     safe = jnp.where(ok[:, None, None], lmat, eye)
     rhs = grad if grad.ndim == 3 else grad[..., None]  # (R, D, m): m gradients at once
-    solved = jnp.linalg.solve(safe, rhs).reshape(grad.shape)
+    solved = small_linalg.solve(safe, rhs).reshape(grad.shape)
     keep = ok.reshape((-1,) + (1,) * (grad.ndim - 1))
     return jnp.where(keep, solved, grad / moment.reshape(keep.shape))
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from jax.extend import core as jex
 
-from porisph_jax import config, neighbors
+from porisph_jax import config, free_surface, neighbors
 from porisph_jax.scene import build_scene
 from porisph_jax.step import make_step
 
@@ -58,13 +58,15 @@ def _sub_jaxprs(params):
 
 
 def primitive_counts(jaxpr, counts=None) -> Counter:
-    """Primitive name -> number of equations, through every sub-jaxpr; the key
-    ``"scope:thin_walls"`` counts the equations traced under the thin walls' name scope."""
+    """Primitive name -> number of equations, through every sub-jaxpr; the keys
+    ``"scope:thin_walls"`` and ``"scope:free_surface"`` count the equations traced under
+    the thin walls' and the free-surface detection's name scopes."""
     counts = Counter() if counts is None else counts
     for eqn in jaxpr.eqns:
         counts[eqn.primitive.name] += 1
-        if neighbors.THIN_SCOPE in str(eqn.source_info.name_stack):
-            counts["scope:" + neighbors.THIN_SCOPE] += 1
+        for scope in (neighbors.THIN_SCOPE, free_surface.SCOPE):
+            if scope in str(eqn.source_info.name_stack):
+                counts["scope:" + scope] += 1
         for sub in _sub_jaxprs(eqn.params):
             primitive_counts(sub, counts)
     return counts
@@ -88,11 +90,12 @@ def total(counts: Counter) -> int:
     return sum(v for k, v in counts.items() if not k.startswith("scope:"))
 
 
-def test_eigenvalue_only_with_a_free_surface():
+def test_surface_detection_only_with_a_free_surface():
     with_surface = traced(free_surface=True)
     without = traced(free_surface=False)
-    assert with_surface["eigh"] >= 1
-    assert without["eigh"] == 0
+    scope = "scope:" + free_surface.SCOPE
+    assert with_surface[scope] >= 20  # L_i, lambda_i, n_i and the umbrella scan
+    assert without[scope] == 0
     assert total(without) < total(with_surface)
 
 

@@ -63,4 +63,5 @@ def test_a_call_inside_another_trace_runs_nested():
     x, w = jnp.ones((4, 3, 2)), jnp.ones((4, 3))
     outer = xla_options.jit(lambda x, w: 2.0 * inner(x, w))  # options on the outer only
     np.testing.assert_allclose(outer(x, w), 2.0 * outer_sum(x, w))
-    np.testing.assert_allclose(jax.grad(lambda s: jnp.sum(inner(s * x, w)))(1.0), 2 * 48.0)  # d(48 s^2)/ds
+    grad = jax.grad(lambda s: jnp.sum(inner(s * x, w)))(1.0)
+    np.testing.assert_allclose(grad, 2 * 48.0)  # d(48 s^2)/ds
