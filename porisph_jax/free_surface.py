@@ -20,8 +20,9 @@ from porisph_jax.state import _pytree
 
 LAMBDA_SURFACE = 0.20
 LAMBDA_INTERIOR = 0.75
-SCOPE = "free_surface"  # the name scope of the detection's equations (a scene without a
-# free surface traces none: tests/test_step.py)
+# The name scope of the detection's equations; a scene without a free surface traces
+# none of them (tests/test_step.py).
+SCOPE = "free_surface"
 
 
 def smallest_eigenvalue(lmat):
@@ -34,9 +35,7 @@ def outward_normal(lmat, vol_all, pairs, lam):
     """n_i = l / |l|, l = -L_i^-1 sum_j V_j grad W_ij (§7); unit vectors, (R, D)."""
     gsum = jnp.sum(operators.gather(vol_all, pairs)[..., None] * pairs.gw, axis=1)
     ok = lam > 1e-3
-    eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
-    safe = jnp.where(ok[:, None, None], lmat, eye)
-    vec = -small_linalg.solve(safe, gsum)
+    vec = -small_linalg.solve_where(ok, lmat, gsum)
     norm = operators.safe_norm(vec)
     has = norm > 0.0
     return jnp.where(has[:, None], vec / jnp.where(has, norm, 1.0)[:, None], 0.0)

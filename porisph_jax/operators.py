@@ -172,6 +172,4 @@ def gradient_renormalised(phi_rows, phi_all, vol_all, pairs):
     dphi = gather(phi_all, pairs) - phi_rows[:, None]
     raw = jnp.sum((gather(vol_all, pairs) * dphi)[..., None] * pairs.gw, axis=1)
     ok = jnp.abs(small_linalg.det(lmat)) > 1e-6
-    eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
-    safe = jnp.where(ok[:, None, None], lmat, eye)
-    return jnp.where(ok[:, None], small_linalg.solve(safe, raw), raw)
+    return small_linalg.solve_where(ok, lmat, raw)  # raw itself where L is singular

@@ -8,9 +8,9 @@ particles the 2x2 ``eigvalsh`` alone took 7.7 ms of a 37 ms step, the LU solves 
 (``docs/performance.md``). The forms below are elementwise array arithmetic, which XLA
 fuses with the neighbour sums that build L_i, on every backend.
 
-Cramer's rule (``solve``) is exact for a nonsingular matrix but does not pivot; every
-caller guards it with a determinant or eigenvalue threshold and passes the identity
-for the rows below it.
+Cramer's rule (``solve``) is exact for a nonsingular matrix but does not pivot; the
+solver calls it through ``solve_where``, guarded by a determinant or eigenvalue
+threshold, with the identity in place of the rows below it.
 """
 
 from __future__ import annotations
@@ -55,6 +55,16 @@ def solve(a, b):
     if b.ndim == a.ndim - 1:
         return jnp.einsum("rij,rj->ri", adj, b) * inv_det[:, None]
     return jnp.einsum("rij,rjm->rim", adj, b) * inv_det[:, None, None]
+
+
+def solve_where(ok, a, b):
+    """A^-1 b on the rows where ``ok`` (R,) is True, b itself on the others.
+
+    The others solve with the identity in place of A, so that neither the value nor
+    the gradient meets a singular matrix (``jnp.where`` differentiates both branches).
+    """
+    eye = jnp.eye(a.shape[-1], dtype=a.dtype)
+    return solve(jnp.where(ok[:, None, None], a, eye), b)
 
 
 def smallest_symmetric_eigenvalue(s):

@@ -101,10 +101,7 @@ def renormalised_pressure_gradient(grad, lmat, moment, interior):
     (CFL 3.1 at step 338) where the symmetric form stays stable.
     """
     ok = interior & (small_linalg.det(lmat) > DET_MIN)
-    eye = jnp.eye(lmat.shape[-1], dtype=lmat.dtype)
-    safe = jnp.where(ok[:, None, None], lmat, eye)
-    rhs = grad if grad.ndim == 3 else grad[..., None]  # (R, D, m): m gradients at once
-    solved = small_linalg.solve(safe, rhs).reshape(grad.shape)
+    solved = small_linalg.solve_where(ok, lmat, grad)  # grad (R, D) or (R, D, m)
     keep = ok.reshape((-1,) + (1,) * (grad.ndim - 1))
     return jnp.where(keep, solved, grad / moment.reshape(keep.shape))
 

@@ -71,3 +71,15 @@ def test_other_sizes_are_refused():
         small_linalg.det(jnp.eye(4)[None])
     with pytest.raises(ValueError, match="2x2 or 3x3"):
         small_linalg.smallest_symmetric_eigenvalue(jnp.eye(4)[None])
+
+
+def test_solve_where_leaves_the_guarded_rows_and_their_gradient_finite():
+    """Singular rows (ok False) return b exactly, with finite gradients everywhere."""
+    a = jnp.asarray(np.stack([np.eye(2) * 2.0, np.zeros((2, 2)), [[1.0, 2.0], [2.0, 4.0]]]))
+    b = jnp.asarray([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])
+    ok = jnp.asarray([True, False, False])
+    x = small_linalg.solve_where(ok, a, b)
+    np.testing.assert_array_equal(x, [[0.5, 1.0], [3.0, 4.0], [5.0, 6.0]])
+    grads = jax.grad(lambda m, v: jnp.sum(small_linalg.solve_where(ok, m, v)), (0, 1))(a, b)
+    assert all(np.all(np.isfinite(g)) for g in grads)
+    np.testing.assert_array_equal(grads[1], [[0.5, 0.5], [1.0, 1.0], [1.0, 1.0]])
