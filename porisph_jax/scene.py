@@ -31,10 +31,20 @@ end. The rules (see also METHOD.md Notation and §6):
   then varies by 3e-4 (1 - eps0) with its position instead of 5e-3 (1 - eps0), which in
   fine sand (a ~ (1 - eps)^2 / eps^3) made the Darcy velocity vary by 13 % across it. Fluid laid
   inside a material is laid at the spacing d / eps0^(1/D) instead, so that it starts at
-  rest (its apparent volume m / (eps0 rho) is its lattice cell): where a fluid box meets
-  a porous box, the intersection box is filled with round(extent / spacing) cells per
-  axis (the spacing adjusted to fill it exactly, as a periodic box needs); otherwise the
-  lattice of that spacing anchored at the material's lower bounds is clipped to both.
+  rest (its apparent volume m / (eps0 rho) is its lattice cell). Where a fluid box
+  meets a porous box, the box they share is filled with round(extent / spacing) cells
+  per axis (the spacing adjusted to fill it exactly, as a periodic box needs).
+  Otherwise the material's bounding box (cut to the fluid's, for a fluid box) is
+  filled the same way along the vertical axis, and along each other axis with the
+  exact spacing from its lower bound; the points are then clipped to both shapes. An
+  axis-aligned thin wall crossing that box cuts it along its normal, and each piece
+  is filled with a whole number of cells. So the top of the box (a mound's crest
+  under a caisson base) and a sheet pile lie half a cell from the nearest fluid, as
+  on an open-water lattice. [beyond the thesis] With the lattice anchored at the
+  mound's toe in every axis, the Case 2 caisson's top row lay 12 mm below the base
+  and a column 13 mm from the sea-side pile (half a cell is 7 mm). The cell between
+  the piles, closed above, never filled those voids, and its heads swung by up to
+  0.18 m (docs/porous_interfaces.md, "The caisson").
 * Thin walls (METHOD.md §8): per [[thin_wall]], points along the wall at the centres
   ``(i + 0.5) / m`` of ``m = round(length / d)`` cells per edge, continued for three
   cells past each end (``-3 <= i < m + 3``), each repeated in three layers at d/2,
@@ -48,7 +58,11 @@ end. The rules (see also METHOD.md Notation and §6):
   offset, so its marker ``x + dist * normal`` lies on the wall (or its continuation).
   They are laid inside wall solids too (a wall that pierces a tank floor fills the far
   side of the floor's supports). Fluid points closer than d/2 to a thin wall are
-  dropped.
+  dropped. Where a wall ends in a wall solid (a sheet pile under a caisson), the
+  visibility rule uses the wall continued by those three cells (:func:`embedded`):
+  otherwise a fluid particle just below the caisson base saw the caisson's wall
+  particles beyond the pile, whose markers measure the pressure on the far side; in
+  Case 2 that leak doubled the exit gradient (0.127 against the steady 0.062).
 * Order: all fluid, then all walls, then all thin-wall particles (kind 2).
   ``mass = rho eps_cell V_cell`` (``rho d^D`` in open
   water and for walls); fluid ``u`` = the object's initial velocity, walls 0; ``p = 0``,
@@ -242,26 +256,63 @@ def porous_spacing(eps0: float, d: float, dim: int) -> float:
     return d / eps0 ** (1.0 / dim)
 
 
-def porous_fluid_points(spec: FluidSpec, material, d: float, dim: int) -> tuple[np.ndarray, float]:
-    """Fluid points of one [[fluid]] object inside one material, and their cell volume.
+def porous_fluid_points(
+    spec: FluidSpec, material, d: float, dim: int, thin_walls=()
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fluid points of one [[fluid]] object inside one material, and their cell volumes.
 
-    Returns (pts (n, D), V_cell) with the rules of the module docstring.
+    Returns (pts (n, D), V_cell (n,)) with the rules of the module docstring
+    (``thin_walls``: the scene's geometry.ThinWall objects; :func:`fitted_axis`).
     """
     region, fluid = material.geometry(), spec.geometry()
     spacing = porous_spacing(material.eps0, d, dim)
-    if spec.shape == "box" and material.shape == "box":
-        lo, hi = np.maximum(region.lo, fluid.lo), np.minimum(region.hi, fluid.hi)
-        if np.any(hi - lo <= _LATTICE_TOL * d):
-            return np.zeros((0, dim)), spacing**dim
-        counts = np.maximum(np.rint((hi - lo) / spacing), 1.0)
-        cells = (hi - lo) / counts
-        axes = [lo[k] + (np.arange(int(counts[k])) + 0.5) * cells[k] for k in range(dim)]
-        grid = np.meshgrid(*axes, indexing="ij")
-        return np.stack([g.ravel() for g in grid], axis=1), float(np.prod(cells))
+    boxes = spec.shape == "box" and material.shape == "box"
     lo, hi = region.bounds()
-    pts = lattice_points(lattice_indices(lo, hi, spacing, lo), spacing, lo)
+    if spec.shape == "box":
+        lo, hi = np.maximum(lo, fluid.lo), np.minimum(hi, fluid.hi)
+    if np.any(hi - lo <= _LATTICE_TOL * d):
+        return np.zeros((0, dim)), np.zeros(0)
+    axes = []
+    for k in range(dim):
+        cuts = _cuts(thin_walls, k, lo, hi)
+        if boxes or cuts or k == dim - 1:
+            axes.append(fitted_axis(lo[k], hi[k], spacing, cuts, d))
+        else:  # anchored at the lower bound, the exact spacing
+            n = int(np.floor((hi[k] - lo[k]) / spacing + 0.5 + _LATTICE_TOL))
+            axes.append((lo[k] + (np.arange(n) + 0.5) * spacing, np.full(n, spacing)))
+    pts = np.stack([g.ravel() for g in np.meshgrid(*[a for a, _ in axes], indexing="ij")], 1)
+    cells = np.prod([g.ravel() for g in np.meshgrid(*[w for _, w in axes], indexing="ij")], 0)
+    if boxes:
+        return pts, cells
     keep = _chunked(region.contains, pts) & _chunked(fluid.contains, pts)
-    return pts[keep], spacing**dim
+    return pts[keep], cells[keep]
+
+
+def fitted_axis(lo: float, hi: float, spacing: float, cuts, d: float):
+    """Cell centres and widths (n,) on [lo, hi] cut at ``cuts``: each piece holds
+    ``max(round(length / spacing), 1)`` equal cells, so that a face (a bound or a cut)
+    lies half a cell from the nearest centre, as on an open-water lattice."""
+    edges = np.sort(np.concatenate([[lo, hi], np.clip(np.asarray(cuts, float), lo, hi)]))
+    edges = edges[np.concatenate([[True], np.diff(edges) > _LATTICE_TOL * d])]
+    centres, widths = [], []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        n = max(int(np.rint((b - a) / spacing)), 1)
+        centres.append(a + (np.arange(n) + 0.5) * (b - a) / n)
+        widths.append(np.full(n, (b - a) / n))
+    return np.concatenate(centres), np.concatenate(widths)
+
+
+def _cuts(thin_walls, axis: int, lo, hi) -> list[float]:
+    """Positions along ``axis`` of the thin walls normal to it that cross the box."""
+    cuts = []
+    for wall in thin_walls:
+        if abs(abs(wall.normal[axis]) - 1.0) > 1e-9:
+            continue
+        w_lo, w_hi = wall.bounds()
+        other = np.arange(wall.dim) != axis
+        if np.all(w_hi[other] > lo[other]) and np.all(w_lo[other] < hi[other]):
+            cuts.append(float(wall.origin[axis]))
+    return cuts
 
 
 def _in_any(shapes, points: np.ndarray) -> np.ndarray:
@@ -283,11 +334,12 @@ def lay_fluid(spec: FluidSpec, cfg: SceneConfig, origin) -> tuple[np.ndarray, np
     pts = fluid_points(spec, d, origin)
     pts = pts[~_in_any(regions, pts)]
     parts, water = [pts], [np.full(len(pts), d**dim)]
+    thin = [t.geometry() for t in cfg.thin_wall]
     for k, material in enumerate(cfg.porous):
-        inner, cell = porous_fluid_points(spec, material, d, dim)
-        inner = inner[~_in_any(regions[:k], inner)]
-        parts.append(inner)
-        water.append(np.full(len(inner), material.eps0 * cell))
+        inner, cells = porous_fluid_points(spec, material, d, dim, thin)
+        first = ~_in_any(regions[:k], inner)
+        parts.append(inner[first])
+        water.append(material.eps0 * cells[first])
     return np.concatenate(parts), np.concatenate(water)
 
 
@@ -419,7 +471,7 @@ def thin_wall_points(
 ) -> tuple[np.ndarray, ...]:
     """Reversible particles of one thin wall (module docstring, METHOD.md §8): x (n, D)
     [m], normal (n, D) (unit, towards the side each serves), dist (n,) [m]."""
-    counts = np.maximum(np.rint(wall.lengths / d), 1).astype(int)
+    counts = thin_cells(wall, d)
     axes = [(np.arange(-layers, c + layers) + 0.5) / c for c in counts]
     grid = np.meshgrid(*axes, indexing="ij")
     s = np.stack([g.ravel() for g in grid], axis=1)
@@ -435,9 +487,36 @@ def thin_wall_points(
     return np.concatenate(xs), np.concatenate(normals), np.concatenate(dists)
 
 
+def thin_cells(wall: geometry.ThinWall, d: float) -> np.ndarray:
+    """(D-1,) int: the cells per edge of a thin wall's particles, round(length / d)."""
+    return np.maximum(np.rint(wall.lengths / d), 1).astype(int)
+
+
+def embedded(wall: geometry.ThinWall, solids, d: float, layers: int) -> geometry.ThinWall:
+    """The wall continued by its particles' ``layers`` cells past each side that ends
+    in a wall solid (module docstring): the visibility test's geometry.
+
+    A side ends in a solid when the point d/4 beyond the middle of that side is inside
+    one of ``solids``.
+    """
+    o, e = np.array(wall.origin), wall.edge_array
+    lo, hi = np.zeros(len(e)), np.ones(len(e))
+    reach = layers / thin_cells(wall, d)
+    for k in range(len(e)):
+        step = 0.25 * d * e[k] / wall.lengths[k]
+        middle = o + 0.5 * (e.sum(axis=0) - e[k])
+        for probe, bound, sign in ((middle - step, lo, -1.0), (middle + e[k] + step, hi, 1.0)):
+            if any(bool(shape.contains(probe[None])[0]) for shape in solids):
+                bound[k] += sign * reach[k]
+    return geometry.ThinWall(tuple(o + lo @ e), tuple(map(tuple, (hi - lo)[:, None] * e)))
+
+
 def thin_walls_numpy(cfg: SceneConfig, owner: np.ndarray) -> ThinWalls:
-    """The thin walls of ``cfg`` as a numpy :class:`ThinWalls` (set-up, float64)."""
-    walls = [t.geometry() for t in cfg.thin_wall]
+    """The thin walls of ``cfg`` as a numpy :class:`ThinWalls` (set-up, float64), each
+    :func:`embedded` in the wall solids it ends in."""
+    solids = [w.geometry() for w in cfg.wall]
+    layers = wall_layers(cfg.numerics.h_over_d)
+    walls = [embedded(t.geometry(), solids, cfg.scene.dx, layers) for t in cfg.thin_wall]
     dim = cfg.scene.dim
     if not walls:
         z = np.zeros((0, dim))

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from porisph_jax import config, porosity
+from porisph_jax import config, geometry, porosity
 from porisph_jax.cases.forchheimer_column import coefficients as reference_coefficients
 from porisph_jax.scene import build_scene
 from porisph_jax.step import scene_medium
@@ -114,6 +114,30 @@ def test_fluid_inside_a_material_is_laid_at_the_porous_spacing(layered):
     assert inside.sum() == 9 * 13
     np.testing.assert_allclose(mass[inside], 1000.0 * 0.4 * (0.2 / 13) * (0.15 / 9))
     np.testing.assert_allclose(mass[~inside], 1000.0 * D**2)
+
+
+def test_fluid_in_a_polygon_material_fills_its_height_in_whole_rows():
+    """A mound (polygon) under water: the rows fill its height exactly (the crest half a
+    row above the top row, as under a caisson base), the columns keep the porous spacing
+    from its lower bound, and each particle carries the water of its cell."""
+    mound = {
+        "shape": "polygon",
+        "vertices": [[0.0, 0.0], [0.2, 0.0], [0.15, 0.13], [0.05, 0.13]],
+        "eps0": 0.5,
+        "d50": 0.01,
+    }
+    scene = _scene([mound])
+    nf = scene.facts.n_fluid
+    x = np.asarray(scene.particles.x[:nf])
+    mass = np.asarray(scene.particles.mass[:nf])
+    inside = geometry.Polygon(mound["vertices"]).contains(x)
+    s = D / np.sqrt(0.5)  # 14.1 mm: 0.13 / s = 9.19 -> 9 rows of 0.13 / 9
+    rows = np.unique(np.round(x[inside, 1], 12))
+    np.testing.assert_allclose(rows, (np.arange(9) + 0.5) * 0.13 / 9, atol=1e-12)
+    cols = np.unique(np.round(x[inside, 0], 12))
+    np.testing.assert_allclose(np.diff(cols), s, rtol=1e-9)
+    np.testing.assert_allclose(cols[0] % s, 0.5 * s, rtol=1e-9)
+    np.testing.assert_allclose(mass[inside], 1000.0 * 0.5 * s * 0.13 / 9, rtol=1e-12)
 
 
 def test_du_plessis_is_finite_with_finite_gradients_at_eps_one():

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from porisph_jax import boundary as bc
-from porisph_jax import config, geometry, kernels, neighbors, operators
-from porisph_jax.scene import build_scene, thin_wall_points
+from porisph_jax import config, geometry, kernels, neighbors, operators, porosity
+from porisph_jax.scene import build_scene, embedded, thin_wall_points
 from porisph_jax.state import ThinWalls
 from porisph_jax.step import scene_medium
 
@@ -210,19 +210,63 @@ def test_porosity_unchanged_by_a_thin_wall():
     porous = [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.1], "eps0": 0.4, "d50": 0.01}]
     with_wall = _tank_scene(0.15, porous=porous)
     without = _tank_scene(porous=porous, thin=False)
-
-    def eps(scene):
-        x = scene.particles.x
-        m = scene_medium(x, scene.boundary, scene.params, scene.facts)
-        return np.asarray(x[: scene.facts.n_fluid]), np.asarray(m.eps)
-
-    (xa, ea), (xb, eb) = eps(with_wall), eps(without)
     markers_a, markers_b = with_wall.boundary.porous.x, without.boundary.porous.x
     np.testing.assert_array_equal(np.asarray(markers_a), np.asarray(markers_b))
-    # the fluid laid within d/2 of the wall is dropped; compare at the common points
-    common = {tuple(p): i for i, p in enumerate(xb)}
-    pick = [(i, common[tuple(p)]) for i, p in enumerate(xa) if tuple(p) in common]
-    assert len(pick) == len(xa) and len(xa) < len(xb)
-    ia, ib = np.array(pick).T
-    np.testing.assert_array_equal(ea[ia], eb[ib])
-    assert ea.min() < 0.41  # the material is there
+    # the fluid is laid differently (the wall cuts the material's lattice): compare the
+    # two scenes' porosity fields at the same points, the fluid of the scene with it
+    x = with_wall.particles.x[: with_wall.facts.n_fluid]
+    ea = scene_medium(with_wall.particles.x, with_wall.boundary, with_wall.params, with_wall.facts)
+    eb = porosity.medium(x, without.boundary.porous, without.params, without.facts)
+    np.testing.assert_array_equal(np.asarray(ea.eps), np.asarray(eb.eps))
+    assert float(jnp.min(ea.eps)) < 0.41  # the material is there
+
+
+def test_a_thin_wall_cuts_the_fluid_lattice_of_a_material():
+    """Fluid in a material is laid half a cell from a thin wall crossing it on both sides
+    (module ``scene``: no void strip next to a sheet pile), at the volume of its cell."""
+    porous = [
+        {
+            "shape": "polygon",
+            "vertices": [[0.0, 0.0], [0.4, 0.0], [0.4, 0.1], [0.0, 0.1]],
+            "eps0": 0.4,
+            "d50": 0.01,
+        }
+    ]
+    scene = _tank_scene(0.15, porous=porous)
+    f = scene.facts
+    x = np.asarray(scene.particles.x[: f.n_fluid])
+    mass = np.asarray(scene.particles.mass[: f.n_fluid])
+    inside = x[:, 1] < 0.1
+    # spacing D / sqrt(0.4) = 31.6 mm: 0.2 / s = 6.3 -> 6 cells each side, 0.1 / s -> 3 rows
+    cols = np.unique(np.round(x[inside, 0], 12))
+    np.testing.assert_allclose(cols, (np.arange(12) + 0.5) / 30, atol=1e-12)
+    np.testing.assert_allclose(np.unique(np.round(x[inside, 1], 12)), (np.arange(3) + 0.5) / 30)
+    np.testing.assert_allclose(mass[inside], 1000.0 * 0.4 * (0.2 / 6) * (0.1 / 3), rtol=1e-12)
+    assert inside.sum() == 12 * 3
+
+
+def test_a_thin_wall_ending_in_a_solid_is_continued_in_it():
+    """scene.embedded: the visibility geometry runs on through the wall layers of a solid
+    that a wall ends in (a sheet pile under a caisson), and stops at a free end."""
+    caisson = geometry.Box((0.0, 0.43), (0.185, 0.625))
+    pile = geometry.ThinWall.segment((0.175, 0.23), (0.175, 0.43))  # 20 cells at d = 10 mm
+    ext = embedded(pile, [caisson], 0.01, 3)
+    np.testing.assert_allclose(ext.origin, [0.175, 0.23], atol=1e-15)
+    np.testing.assert_allclose(ext.edges[0], [0.0, 0.23], atol=1e-15)  # 3 cells past 0.43
+    # a pair across the pile above the caisson base: seen before, hidden now
+    p, q = np.array([[0.17, 0.4228]]), np.array([[0.18, 0.445]])
+    assert not neighbors.crossings(p, q, _walls(((0.175, 0.23), (0.175, 0.43))), xp=np)[0, 0]
+    assert neighbors.crossings(p, q, _walls(((0.175, 0.23), (0.175, 0.46))), xp=np)[0, 0]
+    # both ends free, or a solid elsewhere: unchanged; a wall through a tank floor
+    free = embedded(pile, [geometry.Box((0.3, 0.0), (0.5, 0.1))], 0.01, 3)
+    np.testing.assert_allclose(free.edge_array, pile.edge_array)
+    tank = geometry.Tank((0.0, 0.0), (0.7, 0.55), lid=False)
+    part = embedded(geometry.ThinWall.segment((0.35, 0.0), (0.35, 0.5)), [tank], 0.02, 3)
+    np.testing.assert_allclose(part.origin, [0.35, -0.06], atol=1e-15)
+    np.testing.assert_allclose(part.edges[0], [0.0, 0.56], atol=1e-15)
+    # 3D: a rectangle from a floor up (edge 2 vertical): only its lower side continues
+    box = geometry.Box((0.0, 0.0, -0.1), (1.0, 1.0, 0.0))
+    wall3 = geometry.ThinWall((0.5, 0.2, 0.0), ((0.0, 0.4, 0.0), (0.0, 0.0, 0.3)))
+    ext3 = embedded(wall3, [box], 0.02, 3)
+    np.testing.assert_allclose(ext3.origin, [0.5, 0.2, -0.06], atol=1e-15)
+    np.testing.assert_allclose(ext3.edge_array, [[0.0, 0.4, 0.0], [0.0, 0.0, 0.36]], atol=1e-15)
