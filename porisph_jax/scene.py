@@ -16,7 +16,15 @@ end. The rules (see also METHOD.md Notation and §6):
   regions included), each with the exact ``normal`` (solid → fluid) and ``dist`` of
   :mod:`porisph_jax.geometry`, so that the virtual marker ``x + dist * normal`` lies on
   the surface (§6); ``slip`` 1.0 for "slip", 0.0 for "no-slip". A lattice point shared by
-  overlapping solids is kept once, from the solid with the smaller ``dist``.
+  overlapping solids is kept once, from the solid with the smaller ``dist``. A box
+  whose lower corner is off the global lattice gets the lattice of spacing d anchored
+  at that corner instead (deduplicated against the other walls by position, to 1e-6
+  d), and no box lays a point closer than d/4 to its surface (``ON_FACE``: a face
+  through a particle column). [beyond the thesis] The caisson's base (z = 0.43 m) is
+  off the global lattice at d = 20 mm and its harbour face (x = 0.185 m) at d = 10
+  mm: both carried wall particles on the face itself (dist 0), which the water
+  reached. At d = 20 mm Case 2's exit gradient read 0.112 against the steady
+  solver's 0.062, and 0.065 with these rules (docs/porous_interfaces.md).
 * Porous materials (METHOD.md §2): markers on the global lattice of spacing
   d / ``numerics.marker_refine`` inside each material (a point shared by two materials
   belongs to the first), except inside or within half a marker spacing of a wall
@@ -101,6 +109,7 @@ from porisph_jax.state import (
 log = logging.getLogger(__name__)
 
 WALL_LAYERS = 3  # wall depth in particle spacings (METHOD.md §6, thesis: three layers)
+ON_FACE = 0.25  # a box's lattice points nearer its surface than this many d are not laid
 
 
 def wall_layers(h_over_d: float) -> int:
@@ -456,14 +465,30 @@ def wall_points(
     """Wall particles of one solid: lattice indices (n, D) int, x (n, D) [m], normal
     (n, D) (unit, solid → fluid), dist (n,) [m]. Depth ``layers * d`` (METHOD.md §6)."""
     depth = layers * d
-    idx = [lattice_indices(lo, hi, d, origin) for lo, hi in _candidate_boxes(shape, depth)]
+    box = isinstance(shape, geometry.Box)
+    own = box and not corner_on_lattice(shape, d, origin)
+    anchor = shape.lo if own else origin
+    idx = [lattice_indices(lo, hi, d, anchor) for lo, hi in _candidate_boxes(shape, depth)]
     idx = np.unique(np.concatenate(idx), axis=0)  # slabs overlap at edges and corners
-    x = lattice_points(idx, d, origin)
+    x = lattice_points(idx, d, anchor)
+    if own:  # deduplicated against the other walls by position (to 1e-6 d)
+        idx = _OWN_LATTICE + np.rint(x / (1e-6 * d)).astype(np.int64)
     keep = _chunked(lambda p: shape.contains(p, depth), x)
+    if box:
+        keep &= _chunked(shape.distance, x) > ON_FACE * d
     idx, x = idx[keep], x[keep]
     normal = _chunked(shape.normal, x)
     dist = _chunked(shape.distance, x)
     return idx, x, normal, dist
+
+
+_OWN_LATTICE = 1 << 50  # index offset of the points of a box on its own lattice
+
+
+def corner_on_lattice(shape: geometry.Box, d: float, origin) -> bool:
+    """The box's lower corner lies on a cell corner of the global lattice (to 1e-6 d)."""
+    cells = (np.asarray(shape.lo, float) - np.asarray(origin, float)) / d
+    return bool(np.all(np.abs(cells - np.rint(cells)) <= 1e-6))
 
 
 def thin_wall_points(

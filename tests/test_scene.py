@@ -217,6 +217,46 @@ def test_overlapping_walls_deduplicated():
     assert dw[k] == pytest.approx(0.005)  # the tank's (smaller) distance wins
 
 
+def test_a_box_face_through_a_particle_column_lays_none_on_it():
+    """The caisson at d = 10 mm: its harbour face x = 0.185 runs through a particle
+    column of the global lattice; that column (dist 0) is not laid, the next one is."""
+    caisson = box((0.0, 0.43), (0.185, 0.625))
+    cfg = config([box((0.3, 0.0), (0.5, 0.2))], [tank((0, 0), (1.0, 0.8)), caisson])
+    _, xw, _, dw = split(build_scene(cfg))
+    mine = (xw[:, 0] > 0.0) & (xw[:, 0] < 0.19) & (xw[:, 1] > 0.43) & (xw[:, 1] < 0.7)
+    assert dw[mine].min() == pytest.approx(0.5 * D)
+    np.testing.assert_allclose(np.unique(np.round(xw[mine, 0], 9)), (np.arange(18) + 0.5) * D)
+    np.testing.assert_allclose(np.unique(np.round(xw[mine, 1], 9))[:3], [0.435, 0.445, 0.455])
+
+
+def test_a_box_off_the_lattice_is_laid_from_its_lower_corner():
+    """The caisson at d = 20 mm: its base z = 0.43 is off the global lattice (which
+    would put a row on the base); its rows start half a spacing above the base, its
+    columns half a spacing from its sea face, at the spacing d; two copies lay once."""
+    d = 0.02
+    caisson = box((0.0, 0.43), (0.185, 0.625))
+    cfg = config(
+        [box((0.3, 0.0), (0.5, 0.2))],
+        [tank((0, 0), (1.0, 0.8)), caisson],
+        scene={"dx": d},
+    )
+    scene, notes = build_scene_with_notes(cfg)
+    _, xw, _, dw = split(scene)
+    mine = (xw[:, 0] > 0.0) & (xw[:, 0] < 0.19) & (xw[:, 1] > 0.43) & (xw[:, 1] < 0.7)
+    np.testing.assert_allclose(np.unique(np.round(xw[mine, 0], 9)), (np.arange(9) + 0.5) * d)
+    zs = np.unique(np.round(xw[mine, 1], 9))
+    np.testing.assert_allclose(zs, 0.43 + (np.arange(len(zs)) + 0.5) * d, atol=1e-12)
+    assert dw[mine].min() > 0.25 * d
+    twice = config(
+        [box((0.3, 0.0), (0.5, 0.2))],
+        [tank((0, 0), (1.0, 0.8)), caisson, caisson],
+        scene={"dx": d},
+    )
+    scene2, notes2 = build_scene_with_notes(twice)
+    assert scene2.facts.n_wall == scene.facts.n_wall
+    assert notes2.n_wall_duplicates == notes.n_wall_duplicates + int(mine.sum())
+
+
 def test_periodic_box():
     cfg = config(
         [box((0.1, 0.0), (0.3, 0.1), velocity=[1.0, 0.0])],
