@@ -474,11 +474,11 @@ def wall_points(
     if own:  # deduplicated against the other walls by position (to 1e-6 d)
         idx = _OWN_LATTICE + np.rint(x / (1e-6 * d)).astype(np.int64)
     keep = _chunked(lambda p: shape.contains(p, depth), x)
-    if box:
-        keep &= _chunked(shape.distance, x) > ON_FACE * d
-    idx, x = idx[keep], x[keep]
-    normal = _chunked(shape.normal, x)
     dist = _chunked(shape.distance, x)
+    if box:
+        keep &= dist > ON_FACE * d
+    idx, x, dist = idx[keep], x[keep], dist[keep]
+    normal = _chunked(shape.normal, x)
     return idx, x, normal, dist
 
 
