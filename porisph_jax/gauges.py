@@ -10,9 +10,12 @@
   ``i_i = grad Piezo_i`` of every fluid particle by the renormalised difference form
   (``operators.gradient_renormalised``; wall and thin-wall particles take part with the
   pressure their virtual markers gave them), Shepard-interpolated to the markers (T5.4),
-  and likewise the head and the Darcy velocity. Markers see fluid only, through thin
-  walls too (the marker sums of §2 ignore them), so a marker within a support of a sheet
-  pile mixes the two sides.
+  and likewise the head and the Darcy velocity. Markers see the fluid on their own side
+  of a thin wall only, as the gauges do: the head jumps across a sheet pile, and a
+  marker beside one took the other side's heads into its mean (Case 2 at d = 10 mm,
+  five frames: 327 of 17,716 markers changed by more than 1 mm, up to 19 mm next to the
+  harbour pile; the exit-zone mean |i| 0.0861 -> 0.0863). The porosity sums of §2 still
+  ignore thin walls (a pile does not change the material around it).
 * [beyond the thesis] One-sided at a material's surface: a fluid particle is inside a
   material where its material fraction chi >= 1/2 (``porosity.material_fraction``);
   its gradient sums over the particles on its own side only (a boundary particle is on
@@ -113,7 +116,7 @@ def make_probe(scene: Scene, points, datum: float):
 
             def to_markers(values):
                 return marker_grid.shepard_to_markers(
-                    x[:nf], pore_water, values, boundary.porous.grid, facts.h, facts.dim
+                    x[:nf], pore_water, values, boundary.porous.grid, facts.h, facts.dim, walls
                 )
 
             out["head"] = to_markers(head_all[:nf])

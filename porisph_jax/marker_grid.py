@@ -23,7 +23,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import kernels
+from porisph_jax import kernels, neighbors
 from porisph_jax.state import MarkerGrid
 
 _TOL = 1e-6  # markers off their lattice by more than this share of s: not one lattice
@@ -77,14 +77,19 @@ def build(x_markers, spacing: float, h: float, periodic_box=None) -> MarkerGrid:
     )
 
 
-def stencil(x, grid: MarkerGrid, h: float, dim: int):
-    """(R, S) marker index (``n_markers`` for none) and kernel weight W(x_i - x_p) of the
-    stencil around each point x (R, D) [m]; zero weight outside the support."""
+def _stencil_points(x, grid: MarkerGrid):
+    """(R, S, D) lattice indices q and (R, S, D) positions of the stencil around x."""
     base = jnp.asarray(grid.base, x.dtype)
     k0 = jnp.floor((x - base) / grid.spacing + 0.5).astype(jnp.int32)
     q = k0[:, None, :] + jnp.asarray(grid.offsets, jnp.int32)[None]  # (R, S, D)
-    rel = x[:, None, :] - (base + q.astype(x.dtype) * grid.spacing)
-    r = jnp.sqrt(jnp.sum(rel**2, axis=-1))
+    return q, base + q.astype(x.dtype) * grid.spacing
+
+
+def stencil(x, grid: MarkerGrid, h: float, dim: int):
+    """(R, S) marker index (``n_markers`` for none) and kernel weight W(x_i - x_p) of the
+    stencil around each point x (R, D) [m]; zero weight outside the support."""
+    q, points = _stencil_points(x, grid)
+    r = jnp.sqrt(jnp.sum((x[:, None, :] - points) ** 2, axis=-1))
     shape = jnp.asarray(grid.shape, jnp.int32)
     local = q - jnp.asarray(grid.lo, jnp.int32)
     if grid.periodic:
@@ -104,11 +109,17 @@ def sums(x, grid: MarkerGrid, props, h: float, dim: int):
     return jnp.einsum("rs,rsc->rc", w, padded[marker])
 
 
-def shepard_to_markers(x, vol, values, grid: MarkerGrid, h: float, dim: int):
+def shepard_to_markers(x, vol, values, grid: MarkerGrid, h: float, dim: int, walls=None):
     """The Shepard mean sum_i V_i W_pi a_i / sum_i V_i W_pi at every marker p of the
     points x (R, D) with volumes ``vol`` (R,) and ``values`` (R, ...) (0 with none), the
-    transpose of :func:`sums` (§9: the fields on the porous markers)."""
+    transpose of :func:`sums` (§9: the fields on the porous markers). ``walls``: thin
+    walls (``ThinWalls``) a point-marker pair may not cross (a sheet pile separates two
+    heads, as for the gauges); None: all pairs count."""
     marker, w = stencil(x, grid, h, dim)
+    if walls is not None:
+        _, points = _stencil_points(x, grid)
+        hidden = jnp.any(neighbors.crossings(x[:, None, :], points, walls), axis=-1)
+        w = jnp.where(hidden, 0.0, w)
     n_markers = grid.n_markers
     weight = (vol[:, None] * w).reshape(-1)
     idx = marker.reshape(-1)

@@ -7,7 +7,7 @@ import pytest
 from porisph_jax.cases import load_case, reference_root
 from porisph_jax.cases.hydrostatic import surface_height
 from porisph_jax.cases.liu1999 import eta_profile, load_profile
-from porisph_jax.cases.thin_wall import column_top
+from porisph_jax.cases.thin_wall import column_top, kinetic_energy, time_mean_pressure_rms
 from porisph_jax.cases.water_clock import (
     crossing,
     front_height,
@@ -101,3 +101,24 @@ def test_column_top_is_the_hydrostatic_depth_of_each_particle():
     top = column_top(x, D)
     np.testing.assert_allclose(top[: len(low)], 0.2, atol=1e-12)
     np.testing.assert_allclose(top[len(low) :], 0.35, atol=1e-12)
+
+
+def test_time_mean_pressure_of_a_standing_oscillation_is_hydrostatic():
+    # a column whose particles oscillate vertically and whose pressure swings about the
+    # hydrostatic value over whole periods: the instantaneous error is not zero, the
+    # time-mean state is exactly hydrostatic
+    rho, g, level = 1000.0, 9.81, 0.2
+    z0 = block(0.0, 0.1, 0.0, level)[:, 1]
+    phase = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)[:, None]
+    z = z0 + 0.003 * np.sin(phase + 5 * z0)
+    p = rho * g * (level - z) + 200.0 * np.cos(phase + 3 * z0)
+    assert time_mean_pressure_rms(p, z, level, rho, g) < 1e-12
+    assert time_mean_pressure_rms(p[:1], z[:1], level, rho, g) > 0.05
+    # a uniform offset of 1 % of rho g level reads 1 %
+    off = time_mean_pressure_rms(p + 0.01 * rho * g * level, z, level, rho, g)
+    assert off == pytest.approx(0.01, rel=1e-9)
+
+
+def test_kinetic_energy_is_half_m_u_squared():
+    u = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0]])
+    assert kinetic_energy(u, np.array([2.0, 5.0, 4.0])) == pytest.approx(0.5 * (2 * 25 + 4 * 1))

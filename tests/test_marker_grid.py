@@ -10,6 +10,7 @@ import pytest
 from porisph_jax import kernels, marker_grid
 from porisph_jax.config import parse_config
 from porisph_jax.scene import build_scene
+from porisph_jax.state import ThinWalls
 
 D = 0.01
 H = 1.2 * D
@@ -87,6 +88,33 @@ def test_shepard_to_markers_is_the_transpose(markers):
     seen = den[:, 0] > 0
     np.testing.assert_allclose(got[seen], num[seen] / den[seen], rtol=1e-10)
     assert np.all(got[~seen] == 0.0)
+
+
+def test_shepard_to_markers_takes_no_point_across_a_thin_wall(markers):
+    # a wall x = 0.2 across the whole patch: each marker's mean is the brute-force mean
+    # over the points on its own side only
+    xm, s = markers
+    grid = marker_grid.build(xm, s, H)
+    walls = ThinWalls(
+        origin=np.array([[0.2, 0.0]]),
+        edges=np.array([[[0.0, 0.5]]]),
+        normal=np.array([[1.0, 0.0]]),
+        owner=np.zeros(0, np.int32),
+    )
+    rng = np.random.default_rng(3)
+    x = xm.min(0) + rng.random((600, 2)) * (xm.max(0) - xm.min(0))
+    vol, vals = rng.random(600) * D * D, rng.random(600)
+    args = (jnp.asarray(x), jnp.asarray(vol), jnp.asarray(vals), grid, H, 2)
+    got = np.asarray(marker_grid.shepard_to_markers(*args, walls))
+    expected = np.zeros(len(xm))
+    for right in (False, True):
+        rows, cols = (xm[:, 0] > 0.2) == right, (x[:, 0] > 0.2) == right
+        num = _brute(xm[rows], x[cols], (vol * vals)[cols, None])[:, 0]
+        den = _brute(xm[rows], x[cols], vol[cols, None])[:, 0]
+        expected[rows] = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-14)
+    without = np.asarray(marker_grid.shepard_to_markers(*args))
+    assert np.max(np.abs(without - got)) > 1e-2  # the wall matters beside it
 
 
 def test_a_scene_with_no_porous_material_builds_no_grid():

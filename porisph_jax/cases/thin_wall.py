@@ -20,6 +20,11 @@ Water at rest on the sides of a thin wall. Metrics:
   P - rho g (eta - z), eta the highest particle of its column of width d plus d/2
   (hydrostatic under the instantaneous surface: what is left of the pressure error
   once the sloshing the surge leaves is taken out).
+- reported, not judged: ``pressure_rms_time_mean``: per side, the RMS over its
+  particles of <P_i> - rho g (H - <z_i>), <.> each particle's time average over the
+  window (the mean state under the sloshing, as ``porous_column`` averages heads);
+  ``kinetic_energy``: sum m |u|^2 / 2 over the fluid [J, per m of depth in 2D], its mean
+  and its largest value over the window (0 at rest: how far from rest the window is).
 """
 
 from __future__ import annotations
@@ -40,6 +45,18 @@ def column_top(x: np.ndarray, d: float) -> np.ndarray:
     """(n,) the surface above each particle: its column's highest z plus d/2 (columns of
     width d, as ``hydrostatic.surface_height``)."""
     return column_extremes(x, d)[column_keys(x, d)] + 0.5 * d
+
+
+def time_mean_pressure_rms(p: np.ndarray, z: np.ndarray, level: float, rho: float, g: float):
+    """RMS over particles of <P_i> - rho g (level - <z_i>), over rho g level; ``p``, ``z``
+    (frames, n) of the same particles, <.> the mean over the frames."""
+    err = np.mean(p, axis=0) - rho * g * (level - np.mean(z, axis=0))
+    return float(np.sqrt(np.mean(err**2)) / (rho * g * level))
+
+
+def kinetic_energy(u: np.ndarray, mass: np.ndarray) -> float:
+    """sum m |u|^2 / 2 [J; per m of depth in 2D]."""
+    return float(0.5 * np.sum(mass * np.sum(u**2, axis=-1)))
 
 
 def volume_levels(cfg, x: np.ndarray, water: np.ndarray, sides) -> list[float]:
@@ -63,12 +80,15 @@ def run(cfg, dx=None, progress=True) -> dict:
     water = np.asarray(scene.particles.mass[:nf]) / rho
     levels = volume_levels(cfg, x0, water, sides)
     start = cfg.scene.t_end - float(val["average_last"]) - 1e-9
-    tops, rms, heads, local = [], [], [], []
+    tops, rms, heads, local, frames, energy = [], [], [], [], [], []
+    mass = np.asarray(scene.particles.mass[:nf])
 
     def probe(particles, stats):
         if stats is None or float(particles.t) < start:
             return
         x, p = np.asarray(particles.x[:nf]), np.asarray(particles.p[:nf])
+        frames.append((x, p))
+        energy.append(kinetic_energy(np.asarray(particles.u[:nf]), mass))
         t_row, r_row, h_row, l_row = [], [], [], []
         for (lo, hi), level in zip(sides, levels, strict=True):
             m = _in_range(x, lo, hi)
@@ -87,6 +107,12 @@ def run(cfg, dx=None, progress=True) -> dict:
     x_end = np.asarray(result.particles.x[:nf])
     wall_x = float(val["wall_x"])
     top, err_rms, head, err_local = (np.mean(a, axis=0) for a in (tops, rms, heads, local))
+    xs, ps = (np.stack(a) for a in zip(*frames, strict=True))
+    x_mean = np.mean(xs, axis=0)
+    err_mean = []
+    for (lo, hi), level in zip(sides, levels, strict=True):
+        m = _in_range(x_mean, lo, hi)  # the side by each particle's mean position
+        err_mean.append(time_mean_pressure_rms(ps[:, m], xs[:, m, -1], level, rho, g))
     metrics = {
         "crossings": int(np.sum(result.stats["thin_crossings"])),
         "held": int(np.sum(result.stats["thin_held"])),
@@ -99,6 +125,9 @@ def run(cfg, dx=None, progress=True) -> dict:
         "pressure_rms": float(np.max(err_rms)),
         "pressure_rms_per_side": [float(v) for v in err_rms],
         "pressure_rms_local": [float(v) for v in err_local],
+        "pressure_rms_time_mean": err_mean,
+        "kinetic_energy_mean": float(np.mean(energy)),
+        "kinetic_energy_max": float(np.max(energy)),
         "volume_drift": float(
             abs(result.stats["volume"][-1] - result.stats["volume"][0]) / result.stats["volume"][0]
         ),
