@@ -58,8 +58,7 @@ def gauge_heads(points, x_f, head_f, vol_f, h: float, dim: int, walls=None):
     r = jnp.sqrt(jnp.sum(rel**2, axis=-1))
     w = kernels.w(r, h, dim) * (r < kernels.SUPPORT * h)
     if walls is not None:
-        cross = neighbors.crossings(points[:, None, :], x_f[None, :, :], walls)
-        w = jnp.where(jnp.any(cross, axis=-1), 0.0, w)
+        w = jnp.where(neighbors.crossed(points[:, None, :], x_f[None, :, :], walls), 0.0, w)
     weight = w * vol_f[None, :]
     total = jnp.sum(weight, axis=1)
     return jnp.where(total > 0.0, weight @ head_f / jnp.where(total > 0.0, total, 1.0), jnp.nan)

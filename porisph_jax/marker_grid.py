@@ -77,18 +77,14 @@ def build(x_markers, spacing: float, h: float, periodic_box=None) -> MarkerGrid:
     )
 
 
-def _stencil_points(x, grid: MarkerGrid):
-    """(R, S, D) lattice indices q and (R, S, D) positions of the stencil around x."""
+def stencil(x, grid: MarkerGrid, h: float, dim: int, walls=None):
+    """(R, S) marker index (``n_markers`` for none) and kernel weight W(x_i - x_p) of the
+    stencil around each point x (R, D) [m]; zero weight outside the support and, with
+    ``walls`` (``ThinWalls``), for a point-marker pair that crosses a thin wall."""
     base = jnp.asarray(grid.base, x.dtype)
     k0 = jnp.floor((x - base) / grid.spacing + 0.5).astype(jnp.int32)
     q = k0[:, None, :] + jnp.asarray(grid.offsets, jnp.int32)[None]  # (R, S, D)
-    return q, base + q.astype(x.dtype) * grid.spacing
-
-
-def stencil(x, grid: MarkerGrid, h: float, dim: int):
-    """(R, S) marker index (``n_markers`` for none) and kernel weight W(x_i - x_p) of the
-    stencil around each point x (R, D) [m]; zero weight outside the support."""
-    q, points = _stencil_points(x, grid)
+    points = base + q.astype(x.dtype) * grid.spacing
     r = jnp.sqrt(jnp.sum((x[:, None, :] - points) ** 2, axis=-1))
     shape = jnp.asarray(grid.shape, jnp.int32)
     local = q - jnp.asarray(grid.lo, jnp.int32)
@@ -99,6 +95,8 @@ def stencil(x, grid: MarkerGrid, h: float, dim: int):
     flat = jnp.ravel_multi_index(tuple(jnp.moveaxis(local, -1, 0)), grid.shape, mode="clip")
     marker = jnp.where(inside, grid.cell[flat], grid.n_markers)
     support = (r < kernels.SUPPORT * h) & (marker < grid.n_markers)
+    if walls is not None:
+        support &= ~neighbors.crossed(x[:, None, :], points, walls)
     return marker, jnp.where(support, kernels.w(r, h, dim), 0.0)
 
 
@@ -115,11 +113,7 @@ def shepard_to_markers(x, vol, values, grid: MarkerGrid, h: float, dim: int, wal
     transpose of :func:`sums` (§9: the fields on the porous markers). ``walls``: thin
     walls (``ThinWalls``) a point-marker pair may not cross (a sheet pile separates two
     heads, as for the gauges); None: all pairs count."""
-    marker, w = stencil(x, grid, h, dim)
-    if walls is not None:
-        _, points = _stencil_points(x, grid)
-        hidden = jnp.any(neighbors.crossings(x[:, None, :], points, walls), axis=-1)
-        w = jnp.where(hidden, 0.0, w)
+    marker, w = stencil(x, grid, h, dim, walls)
     n_markers = grid.n_markers
     weight = (vol[:, None] * w).reshape(-1)
     idx = marker.reshape(-1)

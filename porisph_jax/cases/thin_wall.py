@@ -77,11 +77,11 @@ def run(cfg, dx=None, progress=True) -> dict:
     g = float(np.linalg.norm(cfg.physics.gravity))
     sides = [tuple(map(float, s)) for s in val["sides"]]
     x0 = np.asarray(scene.particles.x[:nf])
-    water = np.asarray(scene.particles.mass[:nf]) / rho
+    mass = np.asarray(scene.particles.mass[:nf])
+    water = mass / rho
     levels = volume_levels(cfg, x0, water, sides)
     start = cfg.scene.t_end - float(val["average_last"]) - 1e-9
     tops, rms, heads, local, frames, energy = [], [], [], [], [], []
-    mass = np.asarray(scene.particles.mass[:nf])
 
     def probe(particles, stats):
         if stats is None or float(particles.t) < start:
