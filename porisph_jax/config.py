@@ -15,7 +15,8 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   adaptive_dt = false, cfl = 0.2, density_correction = true,
                   surface_pressure = "surface" (or "particle", the thesis' P = 0),
                   pressure_gradient = "lattice" (or "renormalised" | "shifted" |
-                  "interface": L^-1, porous), ppe_form = "thesis" (or "consistent")
+                  "interface" | "interface_shifted": L^-1, porous),
+                  ppe_form = "thesis" (or "consistent")
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -135,7 +136,9 @@ class NumericsSection:
     ("lattice"), renormalised by the row's L_i^-1 ("renormalised",
     ``step.renormalised_pressure_gradient``), or the minimum-pressure form renormalised
     ("shifted", ``operators.gradient_shifted``), or by where the row's support lies
-    ("interface", ``step.interface_pressure_gradient``); no effect without porous
+    ("interface", ``step.interface_pressure_gradient``), or the minimum-pressure form
+    renormalised except in open water on one lattice, where the symmetric form of a
+    scene without porous media acts ("interface_shifted"); no effect without porous
     media; ppe_form: the PPE of §5 as written ("thesis") or div(k grad P) with the body
     force carried in the pairs ("consistent", ``ppe.consistent_source``), exact at rest
     for any particle arrangement and porosity field;
@@ -671,7 +674,7 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "pressure_gradient": _Key(
         "choice",
         "the porous scenes' pressure-gradient correction",
-        choices=("lattice", "renormalised", "shifted", "interface"),
+        choices=("lattice", "renormalised", "shifted", "interface", "interface_shifted"),
     ),
     "ppe_form": _Key("choice", "the PPE discretisation", choices=("thesis", "consistent")),
     "coarse_cell": _Key(

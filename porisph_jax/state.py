@@ -72,7 +72,9 @@ class SceneFacts:
         symmetric form divided by the lattice moment c), "renormalised" (the symmetric
         form times L_i^-1, ``step.renormalised_pressure_gradient``) or "shifted" (the
         minimum-pressure form ``operators.gradient_shifted`` times L_i^-1) or
-        "interface" (by the row's support, ``step.interface_pressure_gradient``).
+        "interface" (by the row's support, ``step.interface_pressure_gradient``) or
+        "interface_shifted" (the symmetric form in open water on one lattice, the
+        shifted one elsewhere).
       ppe_form: "thesis" (§5 as written) or "consistent" (``ppe.consistent_source``).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.

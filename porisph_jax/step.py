@@ -264,7 +264,9 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         else:
             relax = jnp.ones((nf,), bool)
         interface = facts.porous and facts.pressure_gradient == "interface"
-        if facts.porous and (consistent or interface):
+        # "interface_shifted": open water on one lattice keeps the plain symmetric form
+        open_plain = facts.porous and facts.pressure_gradient in ("interface", "interface_shifted")
+        if facts.porous and (consistent or open_plain):
             mixed = mixed_lattice(vol_f, vol_all, pairs)
         if consistent and facts.porous:
             relax = relax & ~mixed  # s0 is not the kernel sum where lattices meet
@@ -327,23 +329,27 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         renormalise = facts.porous and facts.pressure_gradient != "lattice"
         if uncorrected:
             grad_p = operators.gradient_uncorrected(p_new, p_all, vol_all, pairs, ratio, p_pairs)
-        elif renormalise and facts.pressure_gradient == "shifted":
+        elif renormalise and facts.pressure_gradient in ("shifted", "interface_shifted"):
             grad_p = operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs)
         else:
             grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
+        if open_plain:
+            plain = (eps >= 1.0) & ~mixed
         if renormalise:
             # the free-surface test's L (same volumes and pairs), else computed here
             lmat = (
                 geometry.lmat if facts.free_surface else operators.correction_matrix(vol_all, pairs)
             )
             if interface:
-                plain = (eps >= 1.0) & ~mixed
                 grad_p = interface_pressure_gradient(
                     grad_p, operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs),
                     lmat, moment, interior, mixed, plain,
                 )  # fmt: skip
             else:
                 grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
+            if open_plain and not interface:  # "interface_shifted"
+                grad_sym = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
+                grad_p = jnp.where(plain[:, None], grad_sym, grad_p)
         elif facts.porous:
             grad_p = grad_p / moment[:, None]
         if facts.free_surface:
@@ -352,7 +358,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
                 grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs, p_pairs)
                 if facts.porous:
                     scale = surface_moment(lmat, moment) if renormalise else moment
-                    if interface:  # open water: unscaled, as without porous media
+                    if open_plain:  # open water: unscaled, as without porous media
                         scale = jnp.where(plain, 1.0, scale)
                     grad_s = grad_s / scale[:, None]
             grad_p = jnp.where(

@@ -331,3 +331,55 @@ def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure()
     # block's surface: a spurious velocity (step.interface_pressure_gradient)
     err_renorm, speed_renorm = _frozen_head_error("consistent", "renormalised")
     assert err_renorm < 1e-6 and speed < 0.5 * speed_renorm  # 2.6 against 12.6 mm/s
+
+
+def _one_step_velocity(pressure_gradient: str):
+    """One step of water over a porous layer (eps0 = 0.5, thesis mode P = 0 on the top
+    row) from rest, with the given pressure gradient: (u_new, plain) with plain the rows
+    in open water whose support holds one lattice (``step.mixed_lattice``)."""
+    from porisph_jax.step import mixed_lattice
+
+    raw = {
+        "scene": {"name": "gradients", "dim": 2, "dx": D, "dt": 1e-3},
+        "numerics": {"pressure_gradient": pressure_gradient, "surface_pressure": "particle"},
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.4]}],
+        "porous": [
+            {"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.2], "eps0": 0.5, "d50": 0.01}
+        ],  # thick enough for rows inside the pore lattice alone, away from the walls
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.3]}],
+    }
+    scene = build_scene(config.parse_config(raw))
+    nf, facts = scene.facts.n_fluid, scene.facts
+    # off the lattice by up to 0.05 d: on a uniform lattice sum_j V_j grad W_ij = 0 and
+    # every form of the gradient is the same
+    jitter = np.random.default_rng(0).uniform(-0.05 * D, 0.05 * D, (nf, 2))
+    start = scene.particles.set(x=scene.particles.x.at[:nf].add(jnp.asarray(jitter)))
+    scene = dataclasses.replace(scene, particles=start)
+    nbrs = _nbrs(scene)
+    new, _, _ = jax.jit(make_step(facts))(start, nbrs, scene.boundary, scene.params)
+    pairs = neighbors.fluid_pairs(start.x, nbrs, facts, scene.boundary)
+    rho = scene.params.rho
+    from porisph_jax.step import scene_medium
+
+    eps = scene_medium(start.x, scene.boundary, scene.params, facts).eps
+    vol_f = start.mass[:nf] / (eps * rho)
+    vol_all = jnp.concatenate([vol_f, start.mass[nf:] / rho])
+    plain = (eps >= 1.0) & ~mixed_lattice(vol_f, vol_all, pairs)
+    return np.asarray(new.u[:nf]), np.asarray(plain)
+
+
+def test_interface_shifted_gradient_is_symmetric_in_open_water_and_shifted_elsewhere():
+    """pressure_gradient = "interface_shifted": the rows in open water on one lattice
+    move as with "interface" (the plain symmetric form there, as in a scene without
+    porous media), every other row as with "shifted" (the PPE does not depend on the
+    choice, only the corrector does)."""
+    u_mix, plain = _one_step_velocity("interface_shifted")
+    u_shift, plain_s = _one_step_velocity("shifted")
+    u_sym, _ = _one_step_velocity("interface")
+    assert np.array_equal(plain, plain_s) and 0 < plain.sum() < len(plain)
+    scale = np.max(np.abs(u_shift))
+    # the two forms differ on both kinds of rows, so the comparisons below can fail
+    assert np.max(np.abs(u_shift - u_sym)[plain]) > 1e-3 * scale
+    assert np.max(np.abs(u_shift - u_sym)[~plain]) > 1e-3 * scale
+    assert np.allclose(u_mix[~plain], u_shift[~plain], rtol=0, atol=1e-12 * scale)
+    assert np.allclose(u_mix[plain], u_sym[plain], rtol=0, atol=1e-12 * scale)
