@@ -18,7 +18,7 @@ from jax.extend import core as jex
 
 from porisph_jax import config, free_surface, neighbors
 from porisph_jax.scene import build_scene
-from porisph_jax.step import make_step
+from porisph_jax.step import make_step, mixed_lattice, scene_medium
 
 D = 0.02
 
@@ -335,10 +335,8 @@ def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure()
 
 def _one_step_velocity(pressure_gradient: str):
     """One step of water over a porous layer (eps0 = 0.5, thesis mode P = 0 on the top
-    row) from rest, with the given pressure gradient: (u_new, plain) with plain the rows
-    in open water whose support holds one lattice (``step.mixed_lattice``)."""
-    from porisph_jax.step import mixed_lattice
-
+    row) from a jittered state, with the given pressure gradient: (u_new, plain) with
+    plain the rows in open water whose support holds one lattice (``mixed_lattice``)."""
     raw = {
         "scene": {"name": "gradients", "dim": 2, "dx": D, "dt": 1e-3},
         "numerics": {"pressure_gradient": pressure_gradient, "surface_pressure": "particle"},
@@ -359,8 +357,6 @@ def _one_step_velocity(pressure_gradient: str):
     new, _, _ = jax.jit(make_step(facts))(start, nbrs, scene.boundary, scene.params)
     pairs = neighbors.fluid_pairs(start.x, nbrs, facts, scene.boundary)
     rho = scene.params.rho
-    from porisph_jax.step import scene_medium
-
     eps = scene_medium(start.x, scene.boundary, scene.params, facts).eps
     vol_f = start.mass[:nf] / (eps * rho)
     vol_all = jnp.concatenate([vol_f, start.mass[nf:] / rho])
