@@ -121,15 +121,16 @@ def mixed_lattice(vol_rows, vol_all, pairs):
     return jnp.any(pairs.valid & off, axis=1)
 
 
-def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixed, plain):
+def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixed):
     """``numerics.pressure_gradient = "interface"`` (porous scenes), shape (R, D):
 
-    * rows in open water whose support holds one lattice (``plain``): the symmetric
-      form ``grad_sym`` as such, the gradient of a scene without porous media;
     * rows whose support mixes lattices (``mixed``): L_i^-1 times the minimum-pressure
       form ``grad_min`` (``operators.gradient_shifted``);
     * rows inside one porous lattice: L_i^-1 times the symmetric form
-      (:func:`renormalised_pressure_gradient`, as ``"renormalised"``).
+      (:func:`renormalised_pressure_gradient`, as ``"renormalised"``);
+    * rows in open water whose support holds one lattice get the symmetric form
+      ``grad_sym`` as such, the gradient of a scene without porous media (applied in
+      ``make_step``, as for ``"interface_shifted"``).
 
     [beyond the thesis] On its initial lattice a porous block in still water then holds
     hydrostatic pressure without moving: the symmetric form's spurious part
@@ -146,8 +147,7 @@ def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixe
     both = renormalised_pressure_gradient(
         jnp.stack([grad_sym, grad_min], axis=-1), lmat, moment, interior
     )
-    out = jnp.where(mixed[:, None], both[..., 1], both[..., 0])
-    return jnp.where(plain[:, None], grad_sym, out)
+    return jnp.where(mixed[:, None], both[..., 1], both[..., 0])
 
 
 def surface_moment(lmat, moment):
@@ -264,7 +264,6 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         else:
             relax = jnp.ones((nf,), bool)
         interface = facts.porous and facts.pressure_gradient == "interface"
-        # "interface_shifted": open water on one lattice keeps the plain symmetric form
         open_plain = facts.porous and facts.pressure_gradient in ("interface", "interface_shifted")
         if facts.porous and (consistent or open_plain):
             mixed = mixed_lattice(vol_f, vol_all, pairs)
@@ -333,8 +332,13 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             grad_p = operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs)
         else:
             grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
-        if open_plain:
+        if open_plain:  # the rows in open water on one lattice keep the plain symmetric form
             plain = (eps >= 1.0) & ~mixed
+            grad_sym = (
+                grad_p
+                if interface
+                else operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
+            )
         if renormalise:
             # the free-surface test's L (same volumes and pairs), else computed here
             lmat = (
@@ -343,12 +347,11 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             if interface:
                 grad_p = interface_pressure_gradient(
                     grad_p, operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs),
-                    lmat, moment, interior, mixed, plain,
+                    lmat, moment, interior, mixed,
                 )  # fmt: skip
             else:
                 grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
-            if open_plain and not interface:  # "interface_shifted"
-                grad_sym = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
+            if open_plain:
                 grad_p = jnp.where(plain[:, None], grad_sym, grad_p)
         elif facts.porous:
             grad_p = grad_p / moment[:, None]
