@@ -16,7 +16,8 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   surface_pressure = "surface" (or "particle", the thesis' P = 0),
                   pressure_gradient = "lattice" (or "renormalised" | "shifted" |
                   "interface" | "interface_shifted": L^-1, porous),
-                  ppe_form = "thesis" (or "consistent")
+                  ppe_form = "thesis" (or "consistent"),
+                  surface_relaxation = "off" (or "compressed")
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -145,7 +146,10 @@ class NumericsSection:
     coarse_cell: the CG preconditioner's coarse cells in units of dx (0: Jacobi only;
     N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``);
     h_over_d: the smoothing length hk in units of dx (1.2, the thesis' value; a
-    material of low eps0 needs more, ``checks.kernel_reach``)."""
+    material of low eps0 needs more, ``checks.kernel_reach``); surface_relaxation: the
+    rows with a free-surface particle in their support drop the density-invariance
+    term ("off", ``ppe.source``) or keep it where their kernel sum is above s0, where
+    the cut support cannot be the reason ("compressed", ``ppe.relaxed_rows``)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -164,6 +168,7 @@ class NumericsSection:
     ppe_form: str = "thesis"
     coarse_cell: int = 0
     h_over_d: float = 1.2
+    surface_relaxation: str = "off"
 
 
 @dataclass(frozen=True)
@@ -681,6 +686,11 @@ _NUMERICS_KEYS: dict[str, _Key] = {
         "int", "the CG coarse-grid cell [in units of dx; 0: Jacobi only]", lo=0, hi=64
     ),
     "h_over_d": _Key("float", "the smoothing length hk [in units of dx]", lo=1.0, hi=2.5),
+    "surface_relaxation": _Key(
+        "choice",
+        "the density-invariance term next to a free surface",
+        choices=("off", "compressed"),
+    ),
 }
 _BOX_KEY = {
     "min": _Key("vector", "the lower corner [m]"),

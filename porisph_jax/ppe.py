@@ -238,6 +238,22 @@ def source(div_star, ksum, cr, eps, rho, alpha_r, dt, ksum_ref, relax):
     return (cr / eps) * (rho / dt * div_star + relaxation)
 
 
+def relaxed_rows(interior, near_surface, ksum, ksum_ref, mode: str):
+    """The rows where the density-invariance term of :func:`source` acts (R,) bool.
+
+    "off": the interior rows with no free-surface particle in their support (their
+    kernel sum is short of s0 because the support is cut). [beyond the thesis]
+    "compressed": also the interior rows next to the surface whose kernel sum is above
+    s0, which a cut support cannot explain: they are compressed, and the term pushes
+    them apart. Without it the layers under a surface at rest slide into the gaps of
+    the ones below (``docs/at_rest.md``, the 3-D partition) and the level sinks.
+    """
+    relax = interior & ~near_surface
+    if mode == "compressed":
+        relax = relax | (interior & (ksum > ksum_ref))
+    return relax
+
+
 def consistent_source(div_dyn, ksum, eps, rho, alpha_r, dt, ksum_ref, relax):
     """Right-hand side of the consistent PPE (``numerics.ppe_form = "consistent"``), (R,):
 

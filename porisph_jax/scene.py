@@ -806,6 +806,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         coarse_cell=int(cfg.numerics.coarse_cell),
         ppe_form=cfg.numerics.ppe_form,
         h_over_d=float(cfg.numerics.h_over_d),
+        surface_relaxation=cfg.numerics.surface_relaxation,
     )
     n_coarse = facts.n_coarse
     if n_coarse > MAX_COARSE_CELLS:

@@ -76,6 +76,9 @@ class SceneFacts:
         "interface_shifted" (the symmetric form in open water on one lattice, the
         shifted one elsewhere).
       ppe_form: "thesis" (§5 as written) or "consistent" (``ppe.consistent_source``).
+      surface_relaxation: "off" (no density-invariance term in the rows with a
+        free-surface particle in their support, ``ppe.source``) or "compressed" (those
+        rows keep it where their kernel sum exceeds s0).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
       coarse_cell: the CG preconditioner's coarse cells, in units of d (0: Jacobi
@@ -102,6 +105,7 @@ class SceneFacts:
     coarse_cell: int = 0
     ppe_form: str = "thesis"
     h_over_d: float = 1.2
+    surface_relaxation: str = "off"
 
     @property
     def coarse_size(self) -> float:

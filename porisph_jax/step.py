@@ -260,7 +260,9 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         if facts.free_surface:
             surf_all = _concat(surface, jnp.zeros((facts.n_solid,), bool), facts)
             near_surface = jnp.any(pairs.valid & operators.gather(surf_all, pairs), axis=1)
-            relax = interior & ~near_surface
+            relax = ppe.relaxed_rows(
+                interior, near_surface, ksum, ksum_ref, facts.surface_relaxation
+            )
         else:
             relax = jnp.ones((nf,), bool)
         interface = facts.porous and facts.pressure_gradient == "interface"

@@ -379,3 +379,34 @@ def test_interface_shifted_gradient_is_symmetric_in_open_water_and_shifted_elsew
     assert np.max(np.abs(u_shift - u_sym)[~plain]) > 1e-3 * scale
     assert np.allclose(u_mix[~plain], u_shift[~plain], rtol=0, atol=1e-12 * scale)
     assert np.allclose(u_mix[plain], u_sym[plain], rtol=0, atol=1e-12 * scale)
+
+
+def _step_with_relaxation(scene, particles, mode: str):
+    facts = dataclasses.replace(scene.facts, surface_relaxation=mode)
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(particles.x, scene.boundary, facts)
+    )
+    new, _, _ = jax.jit(make_step(facts))(particles, nbrs, scene.boundary, scene.params)
+    return np.asarray(new.u[: facts.n_fluid])
+
+
+def test_compressed_surface_relaxation_pushes_a_closed_up_top_layer_apart_only():
+    # ppe.relaxed_rows: "compressed" adds the near-surface rows whose kernel sum is
+    # above s0. On the lattice at rest every such row's support is cut (its sum is
+    # below s0), so the step is the same (to rounding: the two compile differently);
+    # with the top layer lowered by 0.3 d onto the one below, the rows next to it are
+    # compressed, and the term pushes them apart
+    scene = _scene(walls=True, free_surface=True, turbulence=True, depth=0.1)
+    nf = scene.facts.n_fluid
+    off, on = (_step_with_relaxation(scene, scene.particles, m) for m in ("off", "compressed"))
+    np.testing.assert_allclose(on, off, rtol=0.0, atol=1e-15)
+
+    x = np.asarray(scene.particles.x).copy()
+    top = np.isclose(x[:nf, 1], x[:nf, 1].max())
+    below = np.isclose(x[:nf, 1], x[:nf, 1].max() - D)
+    x[:nf][top, 1] -= 0.3 * D
+    closed = dataclasses.replace(scene.particles, x=jnp.asarray(x))
+    off, on = (_step_with_relaxation(scene, closed, m) for m in ("off", "compressed"))
+    opening = [u[top, 1].mean() - u[below, 1].mean() for u in (off, on)]
+    assert opening[1] > opening[0] + 1e-3  # [m/s] after one 1 ms step
+    assert np.abs(on - off).max() > 1e-3
