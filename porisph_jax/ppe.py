@@ -248,10 +248,9 @@ def relaxed_rows(interior, near_surface, ksum, ksum_ref, mode: str):
     them apart. Without it the layers under a surface at rest slide into the gaps of
     the ones below (``docs/at_rest.md``, the 3-D partition) and the level sinks.
     """
-    relax = interior & ~near_surface
     if mode == "compressed":
-        relax = relax | (interior & (ksum > ksum_ref))
-    return relax
+        return interior & (~near_surface | (ksum > ksum_ref))
+    return interior & ~near_surface
 
 
 def consistent_source(div_dyn, ksum, eps, rho, alpha_r, dt, ksum_ref, relax):

@@ -383,9 +383,7 @@ def test_interface_shifted_gradient_is_symmetric_in_open_water_and_shifted_elsew
 
 def _step_with_relaxation(scene, particles, mode: str):
     facts = dataclasses.replace(scene.facts, surface_relaxation=mode)
-    nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(particles.x, scene.boundary, facts)
-    )
+    nbrs = _nbrs(dataclasses.replace(scene, particles=particles))
     new, _, _ = jax.jit(make_step(facts))(particles, nbrs, scene.boundary, scene.params)
     return np.asarray(new.u[: facts.n_fluid])
 
