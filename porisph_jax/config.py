@@ -145,8 +145,9 @@ class NumericsSection:
     for any particle arrangement and porosity field;
     coarse_cell: the CG preconditioner's coarse cells in units of dx (0: Jacobi only;
     N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``);
-    h_over_d: the smoothing length hk in units of dx (1.2, the thesis' value; a
-    material of low eps0 needs more, ``checks.kernel_reach``); surface_relaxation: the
+    h_over_d: the smoothing length hk in units of dx (1.2, the thesis' value, in 2D;
+    :data:`H_OVER_D_3D` in 3D; a material of low eps0 needs more,
+    ``checks.kernel_reach``); surface_relaxation: the
     rows with a free-surface particle in their support drop the density-invariance
     term ("off", ``ppe.source``) or keep it where their kernel sum is above s0, where
     the cut support cannot be the reason ("compressed", ``ppe.relaxed_rows``)."""
@@ -658,6 +659,14 @@ _PHYSICS_KEYS: dict[str, _Key] = {
     "cs": _Key("float", "the Smagorinsky constant Cs [-]", lo=0.0),
     "cm": _Key("float", "the added-mass coefficient CM [-]", lo=0.0),
 }
+# [beyond the thesis] The default hk / d of a 3-D scene. With the thesis' 1.2 the water
+# next to the side walls of a still 3-D tank starts to move within 0.1 s and the speed
+# grows about e-fold every 0.05 s (an upward sheet in the second layer from each wall,
+# downward at the vertical edges): `hydrostatic_3d` at d = 20 mm ends 1 s with its
+# surface 5.3 mm low and 0.15 m/s. At 1.3 the same tank ends within 0.42 mm
+# (docs/kernel_width.md, "3-D"; tests/test_step.py). 2-D scenes keep 1.2.
+H_OVER_D_3D = 1.3
+
 _NUMERICS_KEYS: dict[str, _Key] = {
     "alpha_r": _Key("float", "the PPE relaxation alpha_r [-]", lo=0.0),
     "beta_n": _Key("float", "the Neumann coefficient beta_N [-]", lo=0.0, hi=1.0, hi_open=True),
@@ -1088,7 +1097,15 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         dim,
         {"gravity": tuple([0.0] * (dim - 1) + [-9.81])},
     )
-    numerics = _section(chk, raw, "numerics", _NUMERICS_KEYS, NumericsSection, None)
+    numerics = _section(
+        chk,
+        raw,
+        "numerics",
+        _NUMERICS_KEYS,
+        NumericsSection,
+        None,
+        {"h_over_d": H_OVER_D_3D} if dim == 3 else None,
+    )
 
     domain = None
     if "domain" in raw:

@@ -5,7 +5,13 @@ import dataclasses
 import pytest
 from config_edits import DELETE, edited
 
-from porisph_jax.config import ConfigError, SceneConfig, load_config, parse_config
+from porisph_jax.config import (
+    H_OVER_D_3D,
+    ConfigError,
+    SceneConfig,
+    load_config,
+    parse_config,
+)
 
 VALID_TOML = """
 [scene]
@@ -111,6 +117,9 @@ def test_defaults():
     )
     assert cfg3.physics.gravity == (0.0, 0.0, -9.81)
     assert cfg3.fluid[0].velocity == (0.0, 0.0, 0.0)
+    # hk / d: the thesis' 1.2 in 2D, H_OVER_D_3D in 3D, unless set
+    assert cfg.numerics.h_over_d == 1.2 and cfg3.numerics.h_over_d == H_OVER_D_3D == 1.3
+    assert cfg3.override({"numerics.h_over_d": 1.2}).numerics.h_over_d == 1.2
 
 
 def test_replace_and_override():

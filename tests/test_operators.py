@@ -49,7 +49,8 @@ def _raw(dim, periodic, n):
     lo, hi = [0.0] * dim, [n * D] * dim
     raw = {
         "scene": {"name": "ops", "dim": dim, "dx": D},
-        "numerics": {"free_surface": False, "periodic": periodic},
+        # the thesis' hk = 1.2 d in 3D too (the references below are its lattice sums)
+        "numerics": {"free_surface": False, "periodic": periodic, "h_over_d": 1.2},
         "fluid": [{"shape": "box", "min": lo, "max": hi}],
     }
     if periodic:

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from jax.extend import core as jex
 
-from porisph_jax import config, free_surface, neighbors
+from porisph_jax import config, free_surface, neighbors, simulate
 from porisph_jax.scene import build_scene
 from porisph_jax.step import make_step, mixed_lattice, scene_medium
 
@@ -408,3 +408,31 @@ def test_compressed_surface_relaxation_pushes_a_closed_up_top_layer_apart_only()
     opening = [u[top, 1].mean() - u[below, 1].mean() for u in (off, on)]
     assert opening[1] > opening[0] + 1e-3  # [m/s] after one 1 ms step
     assert np.abs(on - off).max() > 1e-3
+
+
+def test_a_still_3d_tank_stays_still_with_the_3d_default_kernel_width():
+    """A 0.12 x 0.12 x 0.2 m tank of still water at d = 20 mm (360 particles), 0.3 s.
+
+    Reference: water at rest stays at rest (speed 0). With the thesis' hk = 1.2 d the
+    water next to the side walls starts moving and speeds up about e-fold every 0.05 s
+    (108 mm/s at 0.3 s here, 7.7 % of sqrt(g H)); with the 3-D default
+    (``config.H_OVER_D_3D`` = 1.3) it peaks at 11 mm/s and decays. Bound: 2 % of
+    sqrt(g H) (the 2-D issue's bound is 1 % after 1 s; the 3-D one sets none).
+    """
+    raw = {
+        "scene": {"name": "still3d", "dim": 3, "dx": D, "dt": 1e-3, "t_end": 0.3},
+        "numerics": {"cg_rtol": 1e-8},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0, 0.0], "max": [0.12, 0.12, 0.2]}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0, 0.0], "max": [0.12, 0.12, 0.2]}],
+    }
+    cfg = config.parse_config(raw)
+    assert cfg.numerics.h_over_d == config.H_OVER_D_3D
+    scene = build_scene(cfg)
+    nf = scene.facts.n_fluid
+    speeds = []
+
+    def observer(particles, stats):
+        speeds.append(float(jnp.max(jnp.linalg.norm(particles.u[:nf], axis=1))))
+
+    simulate.run(scene, 0.3, chunk_steps=50, observers=[observer])
+    assert len(speeds) == 7 and max(speeds) < 0.02 * np.sqrt(9.81 * 0.2)
