@@ -7,14 +7,22 @@ import pytest
 from porisph_jax.cases import load_case, reference_root
 from porisph_jax.cases.hydrostatic import surface_height
 from porisph_jax.cases.liu1999 import eta_profile, load_profile
-from porisph_jax.cases.thin_wall import column_top, kinetic_energy, time_mean_pressure_rms
+from porisph_jax.cases.thin_wall import (
+    LevelGauge,
+    column_centres,
+    column_top,
+    kernel_level,
+    kinetic_energy,
+    time_mean_pressure_rms,
+)
 from porisph_jax.cases.water_clock import (
     crossing,
     front_height,
     water_above,
     water_volume_above,
 )
-from porisph_jax.scene import porous_spacing
+from porisph_jax.config import parse_config
+from porisph_jax.scene import build_scene, porous_spacing
 
 D = 0.01
 
@@ -122,3 +130,59 @@ def test_time_mean_pressure_of_a_standing_oscillation_is_hydrostatic():
 def test_kinetic_energy_is_half_m_u_squared():
     u = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0]])
     assert kinetic_energy(u, np.array([2.0, 5.0, 4.0])) == pytest.approx(0.5 * (2 * 25 + 4 * 1))
+
+
+def _partitioned_tank(dim):
+    """Water 0.12 m deep in a 0.3 m tank (3D: 0.1 m across) at d = 20 mm, a full-height
+    thin wall at x = 0.16 m (between two lattice columns): config, scene, fluid x."""
+    d = 0.02
+    tank = [0.3, 0.2] if dim == 2 else [0.3, 0.1, 0.2]
+    thin = (
+        {"start": [0.16, -0.06], "end": [0.16, 0.26]}
+        if dim == 2
+        else {"origin": [0.16, -0.06, -0.06], "edge1": [0.0, 0.22, 0.0], "edge2": [0.0, 0.0, 0.32]}
+    )
+    raw = {
+        "scene": {"name": "level", "dim": dim, "dx": d},
+        "fluid": [{"shape": "box", "min": [0.0] * dim, "max": tank[:-1] + [0.12]}],
+        "wall": [{"shape": "tank", "min": [0.0] * dim, "max": tank}],
+        "thin_wall": [thin],
+    }
+    cfg = parse_config(raw)
+    scene = build_scene(cfg)
+    return cfg, scene, np.asarray(scene.particles.x[: scene.facts.n_fluid])
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_kernel_level_of_a_filled_block_is_its_top_next_to_walls_and_a_thin_wall(dim):
+    cfg, scene, x = _partitioned_tank(dim)
+    vol, gauge = np.full(len(x), 0.02**dim), LevelGauge.of(scene)
+    for lo, hi in ((0.0, 0.16), (0.16, 0.3)):
+        level = kernel_level(x, vol, column_centres(lo, hi, cfg), 0.04, 0.16, gauge)
+        np.testing.assert_allclose(level, 0.12, atol=1e-9)  # every column, walls included
+    # started above the water the column is dry: no level
+    assert np.isnan(kernel_level(x, vol, column_centres(0.0, 0.16, cfg), 0.14, 0.16, gauge)).all()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_kernel_level_reads_a_disordered_top_layer_closer_than_the_column_tops(dim):
+    """The top layer moved sideways (uniform in +-d per horizontal axis, same volume, same
+    heights): columns lose their top particle to their neighbours, and the highest
+    particle per column plus d/2 reads 5-7 mm low; the kernel sum's half level stays
+    within about 0.1 d (2.1-2.2 mm) of the laid top."""
+    cfg, scene, x = _partitioned_tank(dim)
+    d, rng = 0.02, np.random.default_rng(0)
+    top = x[:, -1] > 0.12 - d
+    moved = x.copy()
+    moved[top, :-1] += rng.uniform(-d, d, (top.sum(), dim - 1))
+    left = x[:, 0] < 0.16
+    moved[:, :-1] = np.clip(moved[:, :-1], 1e-4, np.array([0.3, 0.1][: dim - 1]) - 1e-4)
+    moved[:, 0] = np.where(
+        left, np.minimum(moved[:, 0], 0.16 - 1e-4), np.maximum(moved[:, 0], 0.16 + 1e-4)
+    )
+    columns = surface_height(moved[left], d)
+    gauge = LevelGauge.of(scene)
+    vol = np.full(len(x), d**dim)
+    kernel = np.mean(kernel_level(moved, vol, column_centres(0.0, 0.16, cfg), 0.04, 0.16, gauge))
+    assert columns < 0.12 - 0.2 * d
+    assert abs(kernel - 0.12) < 0.15 * d

@@ -9,9 +9,18 @@ Water at rest on the sides of a thin wall. Metrics:
   the end than at the start (judged for a full partition only);
 - ``level_error``: per x range of ``sides``, |level - V / A|, V the water volume laid
   in that range (sum m / rho_w at t = 0; for one common level, all of it) and A its
-  floor area; the level is the mean over columns of width d of the highest particle
-  plus d/2 (the top of its cell), time-averaged over the last ``average_last`` s; the
-  worst side is judged;
+  floor area; the level is the SPH free surface (:func:`kernel_level`: where the kernel
+  sum above a column centre falls to half its full value) averaged over the range's
+  columns of width d, time-averaged over the last ``average_last`` s; the worst side
+  is judged. Also reported: ``levels_columns`` / ``level_error_columns``, the same
+  from the highest particle of each column plus d/2 (the top of its cell), the
+  judged level until session 26. Both read the top of the laid blocks exactly
+  (tests/test_cases.py), but the column tops read low once the top layer is no
+  longer on its lattice: a column whose top-layer particle has moved into the
+  next column reads the layer below. In 3-D 27 % of the columns did (thin_wall_3d,
+  the last 0.5 s), and the column tops read 15.9 mm low where the kernel level,
+  the mean piezometric head and twice the mean particle height read 3-5 mm low;
+  [beyond the thesis];
 - ``pressure_rms``: per side, the RMS over its particles of P - rho g (H - z), H its
   volume level, over rho g H, time-averaged; the worst side is judged where a
   threshold is given. Also reported: each side's mean piezometric head
@@ -29,9 +38,11 @@ Water at rest on the sides of a thin wall. Metrics:
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-from porisph_jax import job
+from porisph_jax import job, kernels, neighbors
 from porisph_jax.cases import record, simulate_case
 from porisph_jax.cases.hydrostatic import column_extremes, column_keys, surface_height
 from porisph_jax.scene import build_scene
@@ -45,6 +56,110 @@ def column_top(x: np.ndarray, d: float) -> np.ndarray:
     """(n,) the surface above each particle: its column's highest z plus d/2 (columns of
     width d, as ``hydrostatic.surface_height``)."""
     return column_extremes(x, d)[column_keys(x, d)] + 0.5 * d
+
+
+def face_sum(dim: int, h_over_d: float) -> float:
+    """sum_k d^D W over a full lattice of spacing d, seen from the centre of a cell's top
+    face (offset d/2 vertically from a lattice point). A block filled on the lattice up
+    to a face has half of it there (each layer below mirrors one above the face)."""
+    k = np.arange(-kernels.lattice_reach(h_over_d), kernels.lattice_reach(h_over_d) + 1)
+    pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim) * 1.0
+    pts[:, -1] += 0.5
+    return float(np.sum(kernels.w(np.linalg.norm(pts, axis=1), h_over_d, dim)))
+
+
+@dataclasses.dataclass(frozen=True)
+class LevelGauge:
+    """What :func:`kernel_level` needs of a scene: the boundary particles' positions
+    ``x_bnd`` (Nb, D) and volumes ``vol_bnd`` (Nb,), the thin walls (None without) and
+    each boundary particle's thin wall ``owner`` (Nb,) int (-1: an ordinary wall), d
+    and hk [m]."""
+
+    x_bnd: np.ndarray
+    vol_bnd: np.ndarray
+    walls: object
+    owner: np.ndarray
+    d: float
+    h: float
+
+    @classmethod
+    def of(cls, scene) -> LevelGauge:
+        f = scene.facts
+        x_bnd = np.asarray(scene.particles.x[f.n_fluid :])
+        owner = np.full(len(x_bnd), -1)
+        walls = None
+        if f.n_thin:
+            th = scene.boundary.thin
+            walls = type(th)(*(np.asarray(a) for a in (th.origin, th.edges, th.normal)), None)
+            owner[f.n_wall :] = np.asarray(th.owner)
+        return cls(x_bnd, np.full(len(x_bnd), f.dx**f.dim), walls, owner, f.dx, f.h)
+
+
+def kernel_level(x, vol, centres, z_lo: float, z_hi: float, gauge: LevelGauge):
+    """The SPH free surface above each column centre (C, D-1) [m], (C,) [m] (nan where
+    the kernel sum at z_lo is already below half).
+
+    S(z) = sum_j V_j W(q - x_j), q = (centre, z), over the fluid ``x`` (n, D) of
+    volumes ``vol`` and the boundary particles below z (ghost water under the
+    surface; above it they stand for air), each counted only if q sees it (METHOD.md
+    §8: fluid and ordinary-wall particles across no thin wall, a thin-wall particle
+    through its own wall). The level is the lowest z in [z_lo, z_hi] where S falls to
+    half of :func:`face_sum`, linear between samples d/20 apart: on a block filled on
+    the lattice, its top face. For water near rest (one surface above each column).
+    """
+    d, h = gauge.d, gauge.h
+    dim = x.shape[1]
+    zs = np.arange(z_lo, z_hi + 0.05 * d, 0.05 * d)
+    half = 0.5 * face_sum(dim, h / d)
+    pts = np.concatenate([x, gauge.x_bnd])
+    vols = np.concatenate([vol, gauge.vol_bnd])
+    owner = np.concatenate([np.full(len(x), -1), gauge.owner])
+    is_bnd = np.arange(len(pts)) >= len(x)
+    reach = kernels.SUPPORT * h
+    levels = np.full(len(centres), np.nan)
+    for c, centre in enumerate(np.asarray(centres, float).reshape(len(centres), dim - 1)):
+        near = np.all(np.abs(pts[:, :-1] - centre) < reach, axis=1)
+        near &= (pts[:, -1] > z_lo - reach) & (pts[:, -1] < z_hi + reach)
+        xj, vj, oj, bj = pts[near], vols[near], owner[near], is_bnd[near]
+        q = np.concatenate([np.broadcast_to(centre, (len(zs), dim - 1)), zs[:, None]], 1)
+        wgt = vj * kernels.w(np.linalg.norm(q[:, None, :] - xj[None], axis=-1), h, dim)
+        seen = ~(bj[None, :] & (xj[None, :, -1] > zs[:, None]))
+        if gauge.walls is not None:
+            cross = neighbors.crossings(
+                np.broadcast_to(q[:, None, :], (len(zs), len(xj), dim)),
+                np.broadcast_to(xj[None], (len(zs), len(xj), dim)),
+                gauge.walls,
+                xp=np,
+            )
+            own = np.take_along_axis(cross, np.maximum(oj, 0)[None, :, None], axis=-1)[..., 0]
+            seen &= np.where(oj[None, :] >= 0, own, ~cross.any(axis=-1))
+        total = np.sum(np.where(seen, wgt, 0.0), axis=1)
+        below = np.nonzero(total < half)[0]
+        if len(below) == 0 or below[0] == 0:
+            continue
+        k = below[0]
+        levels[c] = zs[k - 1] + (zs[k] - zs[k - 1]) * (total[k - 1] - half) / (
+            total[k - 1] - total[k]
+        )
+    return levels
+
+
+def _centres(lo: float, hi: float, d: float) -> np.ndarray:
+    """The centres of the round((hi - lo) / d) equal columns that tile [lo, hi]."""
+    n = max(int(round((hi - lo) / d)), 1)
+    return lo + (np.arange(n) + 0.5) * (hi - lo) / n
+
+
+def column_centres(lo: float, hi: float, cfg) -> np.ndarray:
+    """(C, D-1) the centres of columns about d wide tiling lo <= x <= hi and (3D) the
+    tank's y range."""
+    d = cfg.scene.dx
+    xs = _centres(lo, hi, d)
+    if cfg.dim == 2:
+        return xs[:, None]
+    tank = next(w for w in cfg.wall if w.shape == "tank")
+    ys = _centres(tank.min[1], tank.max[1], d)
+    return np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
 
 
 def time_mean_pressure_rms(p: np.ndarray, z: np.ndarray, level: float, rho: float, g: float):
@@ -81,7 +196,9 @@ def run(cfg, dx=None, progress=True) -> dict:
     water = mass / rho
     levels = volume_levels(cfg, x0, water, sides)
     start = cfg.scene.t_end - float(val["average_last"]) - 1e-9
-    tops, rms, heads, local, frames, energy = [], [], [], [], [], []
+    gauge = LevelGauge.of(scene)
+    centres = [column_centres(lo, hi, cfg) for lo, hi in sides]
+    tops, kernel, rms, heads, local, frames, energy = [], [], [], [], [], [], []
 
     def probe(particles, stats):
         if stats is None or float(particles.t) < start:
@@ -89,16 +206,20 @@ def run(cfg, dx=None, progress=True) -> dict:
         x, p = np.asarray(particles.x[:nf]), np.asarray(particles.p[:nf])
         frames.append((x, p))
         energy.append(kinetic_energy(np.asarray(particles.u[:nf]), mass))
-        t_row, r_row, h_row, l_row = [], [], [], []
-        for (lo, hi), level in zip(sides, levels, strict=True):
+        t_row, k_row, r_row, h_row, l_row = [], [], [], [], []
+        for (lo, hi), level, c in zip(sides, levels, centres, strict=True):
             m = _in_range(x, lo, hi)
             t_row.append(surface_height(x[m], d))  # top particle + d/2
+            col = column_extremes(x[m], d)
+            z_lo, z_hi = np.median(col) - 4 * d, col.max() + 2 * d
+            k_row.append(np.nanmean(kernel_level(x, water, c, z_lo, z_hi, gauge)))
             err = p[m] - rho * g * (level - x[m, -1])
             r_row.append(np.sqrt(np.mean(err**2)) / (rho * g * level))
             h_row.append(float(np.mean(p[m] / (rho * g) + x[m, -1])))
             err = p[m] - rho * g * (column_top(x[m], d) - x[m, -1])
             l_row.append(np.sqrt(np.mean(err**2)) / (rho * g * level))
         tops.append(t_row)
+        kernel.append(k_row)
         rms.append(r_row)
         heads.append(h_row)
         local.append(l_row)
@@ -106,7 +227,9 @@ def run(cfg, dx=None, progress=True) -> dict:
     result = simulate_case(cfg, scene, probe, progress)
     x_end = np.asarray(result.particles.x[:nf])
     wall_x = float(val["wall_x"])
-    top, err_rms, head, err_local = (np.mean(a, axis=0) for a in (tops, rms, heads, local))
+    top, surface, err_rms, head, err_local = (
+        np.mean(a, axis=0) for a in (tops, kernel, rms, heads, local)
+    )
     xs, ps = (np.stack(a) for a in zip(*frames, strict=True))
     x_mean = np.mean(xs, axis=0)
     err_mean = []
@@ -118,8 +241,10 @@ def run(cfg, dx=None, progress=True) -> dict:
         "held": int(np.sum(result.stats["thin_held"])),
         "steps_with_held": int(np.sum(result.stats["thin_held"] > 0)),
         "side_changes": int(np.sum((x_end[:, 0] < wall_x) != (x0[:, 0] < wall_x))),
-        "level_error": float(np.max(np.abs(top - levels))),
-        "levels": [float(v) for v in top],
+        "level_error": float(np.max(np.abs(surface - levels))),
+        "levels": [float(v) for v in surface],
+        "level_error_columns": float(np.max(np.abs(top - levels))),
+        "levels_columns": [float(v) for v in top],
         "volume_levels": levels,
         "head_levels": [float(v) for v in head],
         "pressure_rms": float(np.max(err_rms)),
