@@ -35,12 +35,16 @@ def lattice_reach(h_over_d: float) -> int:
     return math.ceil(SUPPORT * h_over_d / MIN_SPACING - 1e-9)
 
 
+def _lattice_points(dim: int, reach: int) -> np.ndarray:
+    """(K, D) the integer offsets k in [-reach, reach]^D (``lattice_reach``)."""
+    k = np.arange(-reach, reach + 1)
+    return np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim)
+
+
 @functools.cache
 def _lattice_offsets(dim: int, reach: int) -> np.ndarray:
     """|k| for the integer offsets k in [-reach, reach]^D (``lattice_reach``)."""
-    k = np.arange(-reach, reach + 1)
-    pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim)
-    return np.linalg.norm(pts, axis=1)
+    return np.linalg.norm(_lattice_points(dim, reach), axis=1)
 
 
 @functools.cache
@@ -52,6 +56,16 @@ def lattice_sum(dim: int, h_over_d: float = 1.2) -> float:
     relaxation (``ppe.source``) so that the initial lattice is in equilibrium.
     """
     return float(np.sum(w(_lattice_offsets(dim, lattice_reach(h_over_d)), h_over_d, dim)))
+
+
+@functools.cache
+def face_sum(dim: int, h_over_d: float = 1.2) -> float:
+    """sum_k d^D W over a full lattice of spacing d seen from the centre of a cell's top
+    face (half a spacing above a lattice point). A block filled on the lattice up to a
+    face has half of it there: each layer below the face mirrors an empty one above."""
+    pts = _lattice_points(dim, lattice_reach(h_over_d) + 1) + 0.0
+    pts[:, -1] += 0.5
+    return float(np.sum(w(np.linalg.norm(pts, axis=1), h_over_d, dim)))
 
 
 def _offsets_at(spacing, h: float, d: float, dim: int):

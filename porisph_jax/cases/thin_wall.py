@@ -10,8 +10,8 @@ Water at rest on the sides of a thin wall. Metrics:
 - ``level_error``: per x range of ``sides``, |level - V / A|, V the water volume laid
   in that range (sum m / rho_w at t = 0; for one common level, all of it) and A its
   floor area; the level is the SPH free surface (:func:`kernel_level`: where the kernel
-  sum above a column centre falls to half its full value) averaged over the range's
-  columns of width d, time-averaged over the last ``average_last`` s; the worst side
+  sum above a column centre falls to half its full value) averaged over columns about
+  d wide tiling the range, time-averaged over the last ``average_last`` s; the worst side
   is judged. Also reported: ``levels_columns`` / ``level_error_columns``, the same
   from the highest particle of each column plus d/2 (the top of its cell), the
   judged level until session 26. Both read the top of the laid blocks exactly
@@ -58,16 +58,6 @@ def column_top(x: np.ndarray, d: float) -> np.ndarray:
     return column_extremes(x, d)[column_keys(x, d)] + 0.5 * d
 
 
-def face_sum(dim: int, h_over_d: float) -> float:
-    """sum_k d^D W over a full lattice of spacing d, seen from the centre of a cell's top
-    face (offset d/2 vertically from a lattice point). A block filled on the lattice up
-    to a face has half of it there (each layer below mirrors one above the face)."""
-    k = np.arange(-kernels.lattice_reach(h_over_d), kernels.lattice_reach(h_over_d) + 1)
-    pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim) * 1.0
-    pts[:, -1] += 0.5
-    return float(np.sum(kernels.w(np.linalg.norm(pts, axis=1), h_over_d, dim)))
-
-
 @dataclasses.dataclass(frozen=True)
 class LevelGauge:
     """What :func:`kernel_level` needs of a scene: the boundary particles' positions
@@ -96,21 +86,21 @@ class LevelGauge:
 
 
 def kernel_level(x, vol, centres, z_lo: float, z_hi: float, gauge: LevelGauge):
-    """The SPH free surface above each column centre (C, D-1) [m], (C,) [m] (nan where
-    the kernel sum at z_lo is already below half).
+    """The SPH free surface above each column centre (C, D-1) [m]: (C,) heights [m].
 
     S(z) = sum_j V_j W(q - x_j), q = (centre, z), over the fluid ``x`` (n, D) of
     volumes ``vol`` and the boundary particles below z (ghost water under the
     surface; above it they stand for air), each counted only if q sees it (METHOD.md
     §8: fluid and ordinary-wall particles across no thin wall, a thin-wall particle
     through its own wall). The level is the lowest z in [z_lo, z_hi] where S falls to
-    half of :func:`face_sum`, linear between samples d/20 apart: on a block filled on
-    the lattice, its top face. For water near rest (one surface above each column).
+    half of ``kernels.face_sum``, linear between samples d/20 apart: on a block filled
+    on the lattice, its top face. For water near rest (one surface above each column);
+    nan where S is below half already at z_lo or never falls below it by z_hi.
     """
     d, h = gauge.d, gauge.h
     dim = x.shape[1]
     zs = np.arange(z_lo, z_hi + 0.05 * d, 0.05 * d)
-    half = 0.5 * face_sum(dim, h / d)
+    half = 0.5 * kernels.face_sum(dim, h / d)
     pts = np.concatenate([x, gauge.x_bnd])
     vols = np.concatenate([vol, gauge.vol_bnd])
     owner = np.concatenate([np.full(len(x), -1), gauge.owner])
@@ -210,7 +200,7 @@ def run(cfg, dx=None, progress=True) -> dict:
         for (lo, hi), level, c in zip(sides, levels, centres, strict=True):
             m = _in_range(x, lo, hi)
             t_row.append(surface_height(x[m], d))  # top particle + d/2
-            col = column_extremes(x[m], d)
+            col = column_extremes(x[m], d)  # the scan: from 4 d under the median top
             z_lo, z_hi = np.median(col) - 4 * d, col.max() + 2 * d
             k_row.append(np.nanmean(kernel_level(x, water, c, z_lo, z_hi, gauge)))
             err = p[m] - rho * g * (level - x[m, -1])
