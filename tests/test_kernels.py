@@ -48,12 +48,17 @@ def test_gradient_safe_at_zero():
     assert np.all(np.isfinite(jac))
 
 
-def _brute_lattice(dim, spacing, h, reach=12, lift=0.0):
-    """|k + lift e_z| s over a lattice far wider than any support here (numpy)."""
+def _brute_points(dim, reach=12, lift=0.0):
+    """(K, D) the offsets k + lift e_z of a lattice far wider than any support here."""
     k = np.arange(-reach, reach + 1)
     pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim) + 0.0
     pts[:, -1] += lift
-    return np.linalg.norm(pts, axis=1) * spacing
+    return pts
+
+
+def _brute_lattice(dim, spacing, h, reach=12, lift=0.0):
+    """|k + lift e_z| s over a lattice far wider than any support here (numpy)."""
+    return np.linalg.norm(_brute_points(dim, reach, lift), axis=1) * spacing
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -65,9 +70,7 @@ def test_face_sum_is_twice_a_half_filled_lattice_at_its_face(dim, h_over_d):
     assert kernels.face_sum(dim, h_over_d) == pytest.approx(
         float(np.sum(kernels.w(r, h_over_d, dim))), rel=1e-12
     )
-    k = np.arange(-12, 13)
-    pts = np.stack(np.meshgrid(*([k] * dim), indexing="ij"), -1).reshape(-1, dim) + 0.0
-    pts[:, -1] -= 0.5
+    pts = _brute_points(dim, lift=-0.5)
     below = pts[pts[:, -1] < 0]
     half = float(np.sum(kernels.w(np.linalg.norm(below, axis=1), h_over_d, dim)))
     assert half == pytest.approx(0.5 * kernels.face_sum(dim, h_over_d), rel=1e-12)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 
 from porisph_jax import job, kernels, neighbors
@@ -61,12 +62,11 @@ def column_top(x: np.ndarray, d: float) -> np.ndarray:
 @dataclasses.dataclass(frozen=True)
 class LevelGauge:
     """What :func:`kernel_level` needs of a scene: the boundary particles' positions
-    ``x_bnd`` (Nb, D) and volumes ``vol_bnd`` (Nb,), the thin walls (None without) and
-    each boundary particle's thin wall ``owner`` (Nb,) int (-1: an ordinary wall), d
-    and hk [m]."""
+    ``x_bnd`` (Nb, D) (each of volume d^D), the thin walls as numpy arrays (None
+    without) and each boundary particle's thin wall ``owner`` (Nb,) int (-1: an
+    ordinary wall), d and hk [m]."""
 
     x_bnd: np.ndarray
-    vol_bnd: np.ndarray
     walls: object
     owner: np.ndarray
     d: float
@@ -79,10 +79,9 @@ class LevelGauge:
         owner = np.full(len(x_bnd), -1)
         walls = None
         if f.n_thin:
-            th = scene.boundary.thin
-            walls = type(th)(*(np.asarray(a) for a in (th.origin, th.edges, th.normal)), None)
-            owner[f.n_wall :] = np.asarray(th.owner)
-        return cls(x_bnd, np.full(len(x_bnd), f.dx**f.dim), walls, owner, f.dx, f.h)
+            walls = jax.tree_util.tree_map(np.asarray, scene.boundary.thin)
+            owner[f.n_wall :] = walls.owner
+        return cls(x_bnd, walls, owner, f.dx, f.h)
 
 
 def kernel_level(x, vol, centres, z_lo: float, z_hi: float, gauge: LevelGauge):
@@ -102,7 +101,7 @@ def kernel_level(x, vol, centres, z_lo: float, z_hi: float, gauge: LevelGauge):
     zs = np.arange(z_lo, z_hi + 0.05 * d, 0.05 * d)
     half = 0.5 * kernels.face_sum(dim, h / d)
     pts = np.concatenate([x, gauge.x_bnd])
-    vols = np.concatenate([vol, gauge.vol_bnd])
+    vols = np.concatenate([vol, np.full(len(gauge.x_bnd), d**dim)])
     owner = np.concatenate([np.full(len(x), -1), gauge.owner])
     is_bnd = np.arange(len(pts)) >= len(x)
     reach = kernels.SUPPORT * h
