@@ -134,18 +134,34 @@ def hold_at_thin_walls(x_old, x_new, u_new, walls):
     it would come out on the other side, where the wall then pushes it away. Walls are
     applied in order (a static loop over the W walls); ``held`` marks the particles
     that were held this step.
+
+    A move that ends on the wall's plane is held too, and a held particle is kept at
+    least ``HOLD_ULPS`` units in the last place of its coordinates off the plane: a
+    particle on the plane is on neither side, so its next move would pass to either
+    side without crossing. Where the old distance is larger (always, in float64 at
+    any practical size) the cut is the one above; in float32 a particle held within
+    a few ulps of the plane (3e-8 m at x = 0.35 m) crossed the partition that way
+    (``thin_wall_partition``: 5 side changes in 5 s, none counted).
     """
     with jax.named_scope(neighbors.THIN_SCOPE):
         return _hold(x_old, x_new, u_new, walls)
 
 
+HOLD_ULPS = 64  # a held particle's least distance from a thin wall's plane [ulp]
+
+
 def _hold(x_old, x_new, u_new, walls):
     held = jnp.zeros(x_new.shape[:1], bool)
+    ulp = jnp.finfo(x_new.dtype).eps
     for w in range(walls.origin.shape[0]):
         one = jax.tree_util.tree_map(lambda a, w=w: a[w : w + 1], walls)
-        hit = neighbors.crossings(x_old, x_new, one)[:, 0]
-        n = walls.normal[w]
+        hit = neighbors.crossings(x_old, x_new, one, closed_end=True)[:, 0]
+        o, n = walls.origin[w], walls.normal[w]
         back = jnp.sum((x_old - x_new) * n, axis=-1)
+        dp = jnp.sum((x_old - o) * n, axis=-1)  # the old distance, signed
+        scale = jnp.maximum(jnp.max(jnp.abs(x_new), -1), jnp.max(jnp.abs(o)))
+        gap = HOLD_ULPS * ulp * scale
+        back = back + jnp.where(jnp.abs(dp) < gap, jnp.sign(dp) * gap - dp, 0.0)
         x_new = jnp.where(hit[:, None], x_new + back[:, None] * n, x_new)
         u_new = jnp.where(hit[:, None], u_new - jnp.sum(u_new * n, -1, keepdims=True) * n, u_new)
         held = held | hit

@@ -303,19 +303,22 @@ class Pairs:
 THIN_SCOPE = "thin_walls"  # name scope of the traced thin-wall code (tests/test_step.py)
 
 
-def crossings(p, q, walls: ThinWalls, xp=jnp):
+def crossings(p, q, walls: ThinWalls, xp=jnp, closed_end: bool = False):
     """(..., W) bool: the segment p–q crosses thin wall w (METHOD.md §8).
 
     p, q: (..., D) [m]. The segment crosses w when p and q lie strictly on opposite
     sides of w's plane and the crossing point c = p + t (q - p), t = dp / (dp - dq),
     lies on the wall: its in-plane coordinates s_k = (c - o) . e_k / |e_k|^2 in [0, 1]
     (a closed wall: a segment through the tip or edge is blocked). A point on the
-    plane is on neither side. ``xp``: jnp (traced) or numpy (set-up).
+    plane is on neither side. ``closed_end``: a move p -> q from one side that ends on
+    the plane crosses too (a particle's move, which must not leave it on the plane:
+    from there its next move would pass to either side uncounted). ``xp``: jnp
+    (traced) or numpy (set-up).
     """
     o, e, n = walls.origin, walls.edges, walls.normal
     dp = xp.sum((p[..., None, :] - o) * n, axis=-1)
     dq = xp.sum((q[..., None, :] - o) * n, axis=-1)
-    straddle = dp * dq < 0.0
+    straddle = (dp != 0.0) & (dp * dq <= 0.0) if closed_end else dp * dq < 0.0
     t = dp / xp.where(straddle, dp - dq, 1.0)
     c = p[..., None, :] + t[..., None] * (q - p)[..., None, :] - o  # (..., W, D)
     s = xp.einsum("...wd,wkd->...wk", c, e) / xp.sum(e * e, axis=-1)
@@ -364,9 +367,10 @@ def marker_visibility(x_solid, walls: ThinWalls, facts: SceneFacts):
 
 
 def crossed(x_old, x_new, walls: ThinWalls):
-    """(n,) bool: the move x_old -> x_new crossed a thin wall (the §8 check)."""
+    """(n,) bool: the move x_old -> x_new crossed a thin wall or ended on one (the §8
+    check)."""
     with jax.named_scope(THIN_SCOPE):
-        return jnp.any(crossings(x_old, x_new, walls), axis=-1)
+        return jnp.any(crossings(x_old, x_new, walls, closed_end=True), axis=-1)
 
 
 def pair_geometry(x_rows, idx, x_all, facts: SceneFacts, visible=None) -> Pairs:

@@ -13,6 +13,7 @@ from porisph_jax.cases.thin_wall import (
     column_top,
     kernel_level,
     kinetic_energy,
+    rest_potential_energy,
     time_mean_pressure_rms,
 )
 from porisph_jax.cases.water_clock import (
@@ -130,6 +131,34 @@ def test_time_mean_pressure_of_a_standing_oscillation_is_hydrostatic():
 def test_kinetic_energy_is_half_m_u_squared():
     u = np.array([[3.0, 4.0], [0.0, 0.0], [1.0, 0.0]])
     assert kinetic_energy(u, np.array([2.0, 5.0, 4.0])) == pytest.approx(0.5 * (2 * 25 + 4 * 1))
+
+
+def test_rest_potential_energy_is_that_of_the_sides_laid_flat():
+    # two sides at their own levels on the lattice: sum m g z is exactly the rest energy;
+    # the left side's water tipped into a wedge of the same volume holds more, by the
+    # wedge's rho g s^2 L^3 / 24 per unit depth (surface slope s over the width L), to
+    # the lattice's discretisation of the wedge
+    cfg = parse_config(
+        {
+            "scene": {"name": "t", "dim": 2, "dx": D, "t_end": 0.1, "dt": 1e-3},
+            "fluid": [{"shape": "box", "min": [0, 0], "max": [0.1, 0.1]}],
+            "wall": [{"shape": "tank", "min": [0, 0], "max": [0.2, 0.2]}],
+        }
+    )
+    rho, g = 1000.0, 9.81
+    sides, levels = [(0.0, 0.1), (0.1, 0.2)], [0.2, 0.1]
+    x = np.concatenate([block(0.0, 0.1, 0.0, 0.2), block(0.1, 0.2, 0.0, 0.1)])
+    m = np.full(len(x), rho * D * D)
+    rest = rest_potential_energy(cfg, x, m, sides, levels)
+    assert np.sum(m * g * x[:, 1]) == pytest.approx(rest, rel=1e-12)
+    assert rest == pytest.approx(rho * g * (0.1 * 0.2**2 + 0.1 * 0.1**2) / 2, rel=1e-12)
+    # the left side as a wedge from 0.11 to 0.29 m deep (slope 2, mean depth 0.2 m)
+    cols = [block(x0, x0 + D, 0.0, 0.11 + 2 * x0 + D / 2) for x0 in np.arange(0, 0.1 - D / 2, D)]
+    wedge = np.concatenate(cols)
+    mw = np.full(len(wedge), rho * D * D)
+    assert np.sum(mw) == pytest.approx(rho * 0.1 * 0.2, rel=1e-12)
+    extra = np.sum(mw * g * wedge[:, 1]) - rest_potential_energy(cfg, wedge, mw, sides[:1], [0.2])
+    assert extra == pytest.approx(rho * g * 2**2 * 0.1**3 / 24, rel=0.02)
 
 
 def _partitioned_tank(dim):

@@ -203,6 +203,46 @@ def test_hold_keeps_a_particle_on_its_side():
     np.testing.assert_allclose(np.asarray(u2), [[0.0, 3.0], [3.0, 0.0], [1.0, 0.0]])
 
 
+def test_a_move_that_ends_on_the_plane_is_a_crossing_of_a_move():
+    walls = _walls(((0.0, 0.0), (0.0, 1.0)))
+    p = np.array([[-0.1, 0.5], [0.0, 0.5], [-0.1, 1.5]])
+    q = np.array([[0.0, 0.5], [0.1, 0.5], [0.0, 1.5]])
+    # onto the plane; off it; onto the plane beyond the tip: for pairs (visibility) a
+    # point on the plane is on neither side, for a move the first one crosses
+    np.testing.assert_array_equal(neighbors.crossings(p, q, walls, xp=np)[:, 0], [0, 0, 0])
+    np.testing.assert_array_equal(
+        neighbors.crossings(p, q, walls, xp=np, closed_end=True)[:, 0], [1, 0, 0]
+    )
+
+
+def test_hold_keeps_float32_particles_off_the_plane():
+    # float32 particles a few ulps either side of a wall at x = 0.35 (3e-8 m apart
+    # there), moved 200 times at random: onto the plane exactly, by less than an ulp,
+    # or by up to 1 mm. Held at their old distance alone, one on the plane would pass
+    # to either side on its next move without crossing; none may ever change side
+    wall = jax.tree_util.tree_map(
+        lambda a: jnp.asarray(a, jnp.float32), _walls(((0.35, 0.0), (0.35, 1.0)))
+    )
+    rng = np.random.default_rng(0)
+    w = np.float32(0.35)
+    k = np.arange(1, 2049, dtype=np.float32)
+    ulp = np.spacing(w)
+    x = np.stack([np.concatenate([w - k * ulp, w + k * ulp]), np.full(4096, 0.5)], -1)
+    x = jnp.asarray(x, jnp.float32)
+    side = np.sign(np.asarray(x[:, 0]) - w)
+    u = jnp.zeros_like(x)
+    on_plane = 0
+    for _ in range(200):
+        kind = rng.integers(0, 3, len(x))
+        step = np.where(kind == 1, rng.normal(0, 1e-8, len(x)), rng.normal(0, 1e-3, len(x)))
+        target = np.where(kind == 0, w, np.asarray(x[:, 0]) + step).astype(np.float32)
+        on_plane += int(np.sum(target == w))
+        x_new = x.at[:, 0].set(jnp.asarray(target))
+        x, _, _ = bc.hold_at_thin_walls(x, x_new, u, wall)
+        np.testing.assert_array_equal(np.sign(np.asarray(x[:, 0]) - w), side)
+    assert on_plane > 10_000  # the moves onto the plane were there to be held
+
+
 # --------------------------------------------------------------------------- porosity
 
 

@@ -21,19 +21,29 @@ Water at rest on the sides of a thin wall. Metrics:
   the last 0.5 s), and the column tops read 15.9 mm low where the kernel level,
   the mean piezometric head and twice the mean particle height read 3-5 mm low;
   [beyond the thesis];
-- ``pressure_rms``: per side, the RMS over its particles of P - rho g (H - z), H its
-  volume level, over rho g H, time-averaged; the worst side is judged where a
-  threshold is given. Also reported: each side's mean piezometric head
-  P / (rho g) + z (a level from the pressure), and ``pressure_rms_local``: the same
-  RMS against the hydrostatic pressure below the particle's own column top,
-  P - rho g (eta - z), eta the highest particle of its column of width d plus d/2
-  (hydrostatic under the instantaneous surface: what is left of the pressure error
-  once the sloshing the surge leaves is taken out).
-- reported, not judged: ``pressure_rms_time_mean``: per side, the RMS over its
-  particles of <P_i> - rho g (H - <z_i>), <.> each particle's time average over the
-  window (the mean state under the sloshing, as ``porous_column`` averages heads);
-  ``kinetic_energy``: sum m |u|^2 / 2 over the fluid [J, per m of depth in 2D], its mean
-  and its largest value over the window (0 at rest: how far from rest the window is).
+- ``pressure_rms_time_mean``: per side, the RMS over its particles of
+  <P_i> - rho g (H - <z_i>), H its volume level, <.> each particle's time average over
+  the window, over rho g H: how far the state at rest, the mean under the sloshing, is
+  from hydrostatic (as ``porous_column`` averages heads); the worst side is judged
+  where a threshold is given (``thin_wall_partition``). The instantaneous state is not
+  at rest at 5 s: with slip walls and nu = 1e-6 nothing physical damps the sloshing
+  the dam breaks leave (docs/at_rest.md, "The partition judged on its state at rest"),
+  so the instantaneous pressure error is reported, not judged;
+- ``pressure_rms``: per side, the RMS over its particles of P - rho g (H - z), over
+  rho g H, at each frame, averaged over the frames. Also reported: each side's mean
+  piezometric head P / (rho g) + z (a level from the pressure), and
+  ``pressure_rms_local``: the same RMS against the hydrostatic pressure below the
+  particle's own column top, P - rho g (eta - z), eta the highest particle of its
+  column of width d plus d/2 (hydrostatic under the instantaneous surface: what is
+  left of the pressure error once the sloshing the surge leaves is taken out).
+- reported, not judged: ``kinetic_energy``: sum m |u|^2 / 2 over the fluid [J, per m
+  of depth in 2D], its mean and its largest value over the window (0 at rest: how far
+  from rest the window is);
+  ``energy_above_rest_mean``: the kinetic plus potential energy sum m (|u|^2 / 2 + g z)
+  less its value at rest (:func:`rest_potential_energy`), averaged over the window: the
+  sloshing's energy, potential part included, plus what a packing other than the
+  lattice's shifts: looser adds, denser takes away (the 3-D partition, whose layers
+  under the surface close up, reads -0.10 J).
 """
 
 from __future__ import annotations
@@ -163,6 +173,16 @@ def kinetic_energy(u: np.ndarray, mass: np.ndarray) -> float:
     return float(0.5 * np.sum(mass * np.sum(u**2, axis=-1)))
 
 
+def rest_potential_energy(cfg, x: np.ndarray, mass: np.ndarray, sides, levels) -> float:
+    """sum over the sides of M g H / 2, M the side's laid water mass and H its volume
+    level: sum m g z of that water at rest on the lattice [J; per m of depth in 2D]."""
+    g = float(np.linalg.norm(cfg.physics.gravity))
+    if len(sides) == 1:
+        return float(np.sum(mass)) * g * levels[0] / 2
+    parts = [np.sum(mass[_in_range(x, lo, hi)]) for lo, hi in sides]
+    return float(sum(m * g * h / 2 for m, h in zip(parts, levels, strict=True)))
+
+
 def volume_levels(cfg, x: np.ndarray, water: np.ndarray, sides) -> list[float]:
     """V / A per x range: the levels volume conservation fixes [m] (A: range x tank depth)."""
     tank = next(w for w in cfg.wall if w.shape == "tank")
@@ -184,10 +204,11 @@ def run(cfg, dx=None, progress=True) -> dict:
     mass = np.asarray(scene.particles.mass[:nf])
     water = mass / rho
     levels = volume_levels(cfg, x0, water, sides)
+    rest = rest_potential_energy(cfg, x0, mass, sides, levels)
     start = cfg.scene.t_end - float(val["average_last"]) - 1e-9
     gauge = LevelGauge.of(scene)
     centres = [column_centres(lo, hi, cfg) for lo, hi in sides]
-    tops, kernel, rms, heads, local, frames, energy = [], [], [], [], [], [], []
+    tops, kernel, rms, heads, local, frames, energy, above = ([] for _ in range(8))
 
     def probe(particles, stats):
         if stats is None or float(particles.t) < start:
@@ -195,6 +216,7 @@ def run(cfg, dx=None, progress=True) -> dict:
         x, p = np.asarray(particles.x[:nf]), np.asarray(particles.p[:nf])
         frames.append((x, p))
         energy.append(kinetic_energy(np.asarray(particles.u[:nf]), mass))
+        above.append(energy[-1] + float(np.sum(mass * g * x[:, -1])) - rest)
         t_row, k_row, r_row, h_row, l_row = [], [], [], [], []
         for (lo, hi), level, c in zip(sides, levels, centres, strict=True):
             m = _in_range(x, lo, hi)
@@ -239,9 +261,11 @@ def run(cfg, dx=None, progress=True) -> dict:
         "pressure_rms": float(np.max(err_rms)),
         "pressure_rms_per_side": [float(v) for v in err_rms],
         "pressure_rms_local": [float(v) for v in err_local],
-        "pressure_rms_time_mean": err_mean,
+        "pressure_rms_time_mean": float(np.max(err_mean)),
+        "pressure_rms_time_mean_per_side": err_mean,
         "kinetic_energy_mean": float(np.mean(energy)),
         "kinetic_energy_max": float(np.max(energy)),
+        "energy_above_rest_mean": float(np.mean(above)),
         "volume_drift": float(
             abs(result.stats["volume"][-1] - result.stats["volume"][0]) / result.stats["volume"][0]
         ),
@@ -249,7 +273,7 @@ def run(cfg, dx=None, progress=True) -> dict:
     }
     thresholds = {
         k: val[f"{k}_max"]
-        for k in ("crossings", "side_changes", "level_error", "pressure_rms")
+        for k in ("crossings", "side_changes", "level_error", "pressure_rms_time_mean")
         if f"{k}_max" in val
     }
     checks = {k: metrics[k] <= thresholds[k] for k in thresholds}
