@@ -333,9 +333,12 @@ def thin_owner(j, walls: ThinWalls, facts: SceneFacts):
     return is_thin, walls.owner[k]
 
 
-def _through_own(cross, owner):
-    """(...,) cross[..., owner]: the crossing of each pair's own wall."""
-    return jnp.take_along_axis(cross, owner[..., None], axis=-1)[..., 0]
+def seen(cross, is_thin, owner, xp=jnp):
+    """(...,) bool: the §8 visibility of pairs whose segments cross the walls as
+    ``cross`` (..., W): a thin-wall particle (``is_thin``) only through its own wall
+    ``owner`` (...,) int, any other particle through no thin wall."""
+    own = xp.take_along_axis(cross, owner[..., None], axis=-1)[..., 0]
+    return xp.where(is_thin, own, ~xp.any(cross, axis=-1))
 
 
 def fluid_visibility(walls: ThinWalls, facts: SceneFacts):
@@ -344,8 +347,7 @@ def fluid_visibility(walls: ThinWalls, facts: SceneFacts):
 
     def visible(x_rows, x_nbrs, j):
         cross = crossings(x_rows[:, None, :], x_nbrs, walls)
-        is_thin, owner = thin_owner(j, walls, facts)
-        return jnp.where(is_thin, _through_own(cross, owner), ~jnp.any(cross, axis=-1))
+        return seen(cross, *thin_owner(j, walls, facts))
 
     return visible
 
@@ -360,8 +362,7 @@ def marker_visibility(x_solid, walls: ThinWalls, facts: SceneFacts):
     def visible(x_markers, x_nbrs, j):
         start = jnp.where(is_thin[:, None], x_solid, x_markers)
         cross = crossings(start[:, None, :], x_nbrs, walls)
-        own = _through_own(cross, jnp.broadcast_to(owner[:, None], j.shape))
-        return jnp.where(is_thin[:, None], own, ~jnp.any(cross, axis=-1))
+        return seen(cross, is_thin[:, None], jnp.broadcast_to(owner[:, None], j.shape))
 
     return visible
 

@@ -122,7 +122,7 @@ def kernel_level(x, vol, centres, z_lo: float, z_hi: float, gauge: LevelGauge):
         xj, vj, oj, bj = pts[near], vols[near], owner[near], is_bnd[near]
         q = np.concatenate([np.broadcast_to(centre, (len(zs), dim - 1)), zs[:, None]], 1)
         wgt = vj * kernels.w(np.linalg.norm(q[:, None, :] - xj[None], axis=-1), h, dim)
-        seen = ~(bj[None, :] & (xj[None, :, -1] > zs[:, None]))
+        counted = ~(bj[None, :] & (xj[None, :, -1] > zs[:, None]))
         if gauge.walls is not None:
             cross = neighbors.crossings(
                 np.broadcast_to(q[:, None, :], (len(zs), len(xj), dim)),
@@ -130,9 +130,9 @@ def kernel_level(x, vol, centres, z_lo: float, z_hi: float, gauge: LevelGauge):
                 gauge.walls,
                 xp=np,
             )
-            own = np.take_along_axis(cross, np.maximum(oj, 0)[None, :, None], axis=-1)[..., 0]
-            seen &= np.where(oj[None, :] >= 0, own, ~cross.any(axis=-1))
-        total = np.sum(np.where(seen, wgt, 0.0), axis=1)
+            owner_j = np.broadcast_to(np.maximum(oj, 0), cross.shape[:-1])
+            counted &= neighbors.seen(cross, oj >= 0, owner_j, xp=np)
+        total = np.sum(np.where(counted, wgt, 0.0), axis=1)
         below = np.nonzero(total < half)[0]
         if len(below) == 0 or below[0] == 0:
             continue
