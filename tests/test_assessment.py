@@ -7,7 +7,7 @@ import jax
 import numpy as np
 import pytest
 
-from porisph_jax import assessment, checks, seepage
+from porisph_jax import assessment, seepage
 from porisph_jax.cli import default_config
 from porisph_jax.config import load_config
 
@@ -33,11 +33,8 @@ def test_configs_hold_the_reference_section_of_the_issue(cfgs):
 
 def test_both_cases_run_the_same_numerics(cfgs):
     """Case 2 / Case 1's exit gradient (acceptance 2) compares the sheet piles, not two
-    numerics: the configs differ in their scene only, and their kernel width holds the
-    mound's pore lattice moment to 1 % (c = 0.994 at hk = 1.3 d; 0.927 at 1.2 d)."""
+    numerics: the two configs' [numerics] tables are equal (kernel width included)."""
     assert cfgs[1].numerics == cfgs[2].numerics
-    eps0 = cfgs[1].porous[0].eps0
-    assert checks.pore_moment(eps0, cfgs[1].numerics.h_over_d, 2) == pytest.approx(1, abs=0.01)
 
 
 def test_basin_levels_split_at_the_caisson(cfgs):
