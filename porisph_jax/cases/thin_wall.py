@@ -173,13 +173,19 @@ def kinetic_energy(u: np.ndarray, mass: np.ndarray) -> float:
     return float(0.5 * np.sum(mass * np.sum(u**2, axis=-1)))
 
 
+def side_totals(x: np.ndarray, values: np.ndarray, sides) -> list[float]:
+    """sum of ``values`` over each side's fluid (its x range); a single side takes all
+    the fluid."""
+    if len(sides) == 1:
+        return [float(np.sum(values))]
+    return [float(np.sum(values[_in_range(x, lo, hi)])) for lo, hi in sides]
+
+
 def rest_potential_energy(cfg, x: np.ndarray, mass: np.ndarray, sides, levels) -> float:
     """sum over the sides of M g H / 2, M the side's laid water mass and H its volume
     level: sum m g z of that water at rest on the lattice [J; per m of depth in 2D]."""
     g = float(np.linalg.norm(cfg.physics.gravity))
-    if len(sides) == 1:
-        return float(np.sum(mass)) * g * levels[0] / 2
-    parts = [np.sum(mass[_in_range(x, lo, hi)]) for lo, hi in sides]
+    parts = side_totals(x, mass, sides)
     return float(sum(m * g * h / 2 for m, h in zip(parts, levels, strict=True)))
 
 
@@ -187,9 +193,8 @@ def volume_levels(cfg, x: np.ndarray, water: np.ndarray, sides) -> list[float]:
     """V / A per x range: the levels volume conservation fixes [m] (A: range x tank depth)."""
     tank = next(w for w in cfg.wall if w.shape == "tank")
     depth = float(np.prod(np.subtract(tank.max, tank.min)[1:-1])) if cfg.dim == 3 else 1.0
-    if len(sides) == 1:
-        return [float(np.sum(water)) / ((sides[0][1] - sides[0][0]) * depth)]
-    return [float(np.sum(water[_in_range(x, lo, hi)])) / ((hi - lo) * depth) for lo, hi in sides]
+    volumes = side_totals(x, water, sides)
+    return [v / ((hi - lo) * depth) for v, (lo, hi) in zip(volumes, sides, strict=True)]
 
 
 def run(cfg, dx=None, progress=True) -> dict:
