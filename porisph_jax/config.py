@@ -17,7 +17,8 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   pressure_gradient = "lattice" (or "renormalised" | "shifted" |
                   "interface" | "interface_shifted": L^-1, porous),
                   ppe_form = "thesis" (or "consistent"),
-                  surface_relaxation = "off" (or "compressed")
+                  surface_relaxation = "off" (or "compressed"),
+                  mixed_relaxation = "off" (or "initial": consistent PPE, porous)
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -150,7 +151,10 @@ class NumericsSection:
     ``checks.kernel_reach``); surface_relaxation: the
     rows with a free-surface particle in their support drop the density-invariance
     term ("off", ``ppe.source``) or keep it where their kernel sum is above s0, where
-    the cut support cannot be the reason ("compressed", ``ppe.relaxed_rows``)."""
+    the cut support cannot be the reason ("compressed", ``ppe.relaxed_rows``);
+    mixed_relaxation: with ppe_form = "consistent", the rows whose support mixes
+    lattices drop the density-invariance term ("off") or keep it, aimed at the kernel
+    sum each particle had in the initial fill ("initial", ``step.initial_kernel_sum``)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -170,6 +174,7 @@ class NumericsSection:
     coarse_cell: int = 0
     h_over_d: float = 1.2
     surface_relaxation: str = "off"
+    mixed_relaxation: str = "off"
 
 
 @dataclass(frozen=True)
@@ -700,6 +705,11 @@ _NUMERICS_KEYS: dict[str, _Key] = {
         "the density-invariance term next to a free surface",
         choices=("off", "compressed"),
     ),
+    "mixed_relaxation": _Key(
+        "choice",
+        "the density-invariance term where lattices mix (consistent PPE)",
+        choices=("off", "initial"),
+    ),
 }
 _BOX_KEY = {
     "min": _Key("vector", "the lower corner [m]"),
@@ -1130,6 +1140,14 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         _thin_wall(chk, t, f"thin_wall[{i}]", dim)
         for i, t in enumerate(_objects(chk, raw, "thin_wall"))
     )
+
+    if numerics.mixed_relaxation != "off" and numerics.ppe_form != "consistent":
+        raise chk.fail(
+            "numerics.mixed_relaxation",
+            f"{numerics.mixed_relaxation!r} is not allowed with numerics.ppe_form = "
+            f"{numerics.ppe_form!r}: only the consistent PPE leaves the mixed rows' "
+            'relaxation out; set ppe_form = "consistent" or mixed_relaxation = "off"',
+        )
 
     if numerics.periodic:
         if thin_wall:

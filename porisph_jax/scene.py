@@ -94,6 +94,7 @@ from scipy.spatial import cKDTree
 
 from porisph_jax import basins, checks, geometry, kernels, marker_grid, neighbors, timestep
 from porisph_jax import boundary as bc
+from porisph_jax import step as sph_step
 from porisph_jax.config import ConfigError, FluidSpec, SceneConfig
 from porisph_jax.state import (
     Boundary,
@@ -807,6 +808,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         ppe_form=cfg.numerics.ppe_form,
         h_over_d=float(cfg.numerics.h_over_d),
         surface_relaxation=cfg.numerics.surface_relaxation,
+        mixed_relaxation=cfg.numerics.mixed_relaxation if len(ps.porous_x) > 0 else "off",
     )
     n_coarse = facts.n_coarse
     if n_coarse > MAX_COARSE_CELLS:
@@ -921,6 +923,10 @@ def build_scene_with_notes(cfg: SceneConfig, check_dt: bool = True) -> tuple[Sce
         materials=materials(cfg) if facts.porous else None,
         dtype=dtype,
     )
+    if facts.mixed_relaxation == "initial":
+        boundary = boundary.set(
+            relax_target=sph_step.initial_kernel_sum(particles, boundary, params, facts)
+        )
     scene = Scene(
         facts=facts,
         particles=particles,

@@ -79,6 +79,9 @@ class SceneFacts:
       surface_relaxation: "off" (no density-invariance term in the rows with a
         free-surface particle in their support, ``ppe.source``) or "compressed" (those
         rows keep it where their kernel sum exceeds s0).
+      mixed_relaxation: "off" (with ppe_form "consistent", no density-invariance term
+        in the rows whose support mixes lattices) or "initial" (those rows aim it at
+        ``Boundary.relax_target``, ``step.initial_kernel_sum``).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
       coarse_cell: the CG preconditioner's coarse cells, in units of d (0: Jacobi
@@ -106,6 +109,7 @@ class SceneFacts:
     ppe_form: str = "thesis"
     h_over_d: float = 1.2
     surface_relaxation: str = "off"
+    mixed_relaxation: str = "off"
 
     @property
     def coarse_size(self) -> float:
@@ -257,6 +261,10 @@ class Boundary(_Replace):
     porous: the porous markers (None in a scene without porous materials).
     thin: the thin walls (None in a scene without them); the last n_thin of the Nb
     boundary particles are theirs.
+    relax_target: (n_fluid,) the kernel sum of each fluid particle in the initial fill
+    (``step.initial_kernel_sum``), the density-invariance target of the rows whose
+    support mixes lattices with ``numerics.mixed_relaxation = "initial"`` (None
+    otherwise). Fluid data, kept here as fixed data of the scene.
     """
 
     normal: Array
@@ -265,6 +273,7 @@ class Boundary(_Replace):
     wet_sum: Array
     porous: PorousMarkers | None = None
     thin: ThinWalls | None = None
+    relax_target: Array | None = None
 
 
 @_pytree

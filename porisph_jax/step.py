@@ -121,6 +121,36 @@ def mixed_lattice(vol_rows, vol_all, pairs):
     return jnp.any(pairs.valid & off, axis=1)
 
 
+def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params, facts):
+    """(n_fluid,) sum_j V_j W_ij of every fluid row in the initial fill (§3, §5):
+    ``Boundary.relax_target`` with ``numerics.mixed_relaxation = "initial"``.
+
+    [beyond the thesis] The consistent PPE (``ppe.consistent_source``) leaves the
+    density-invariance term out of the rows whose support mixes lattices
+    (:func:`mixed_lattice`), where the lattice's s0 is not the kernel sum even with every
+    particle in place. Those rows then have nothing that holds their particles apart: at
+    the caisson's toes, where the 34-degree slope meets the floor, the open water beside
+    the mound's pore lattice sinks onto the floor within 0.1 s (the fill leaves a void
+    in the toe's tip, thinner than one pore spacing), and from there a jet grows along
+    the floor (1.5-2 m/s; ``docs/porous_interfaces.md``). With this target the mixed
+    rows keep the term, aimed at the kernel sum their particle had in the fill, so the
+    fill at rest gives the same pressure as without it. A particle keeps its target as
+    it moves (the mound's seepage moves its particles by centimetres over a run; a
+    particle the basins move to the sea's surface keeps its own too). Opt-in: Case 1
+    runs to 3 s without the jet, but over the configs' 0.5-1 s window both cases' heads
+    are less steady and Case 2's exit gradient reads 100 % high at d = 10 mm.
+    """
+    nf = facts.n_fluid
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(particles.x, boundary, facts)
+    )
+    pairs = neighbors.fluid_pairs(particles.x, nbrs, facts, boundary)
+    eps = scene_medium(particles.x, boundary, params, facts).eps
+    vol_f = particles.mass[:nf] / (eps * params.rho)
+    vol_all = _concat(vol_f, particles.mass[nf:] / params.rho, facts)
+    return operators.kernel_sum(vol_f, vol_all, pairs, facts)
+
+
 def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixed):
     """``numerics.pressure_gradient = "interface"`` (porous scenes), shape (R, D):
 
@@ -270,7 +300,10 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         if facts.porous and (consistent or open_plain):
             mixed = mixed_lattice(vol_f, vol_all, pairs)
         if consistent and facts.porous:
-            relax = relax & ~mixed  # s0 is not the kernel sum where lattices meet
+            if facts.mixed_relaxation == "initial":  # the fill's own kernel sum
+                ksum_ref = jnp.where(mixed, boundary.relax_target, ksum_ref)
+            else:  # s0 is not the kernel sum where lattices meet
+                relax = relax & ~mixed
         if consistent:  # [beyond the thesis] div (k grad P) with the body-force carry
             kpair = ppe.pair_mobility(eps / cr_p, is_fluid_nbr, pairs)
             src = ppe.consistent_source(

@@ -285,19 +285,16 @@ def test_two_level_preconditioner_changes_the_iterations_not_the_step():
     assert it1 < it0
 
 
-def _frozen_head_error(ppe_form: str, pressure_gradient: str) -> tuple[float, float]:
-    """A porous block (eps0 = 0.498) under 0.3 m of still water on its initial lattice:
-    the pressure after 30 steps whose positions and velocities are reset each time (the
-    PPE's answer for this arrangement at rest, beta_N's lag converged; alpha_r = 0, the
-    relaxation left out). Returns the max |head - level| [m] over the fluid, and the
-    largest speed one step gives [m/s]."""
-    raw = {
+def _frozen_block_raw(ppe_form: str, pressure_gradient: str, **numerics) -> dict:
+    """A porous block (eps0 = 0.498) under 0.3 m of still water on its initial lattice."""
+    return {
         "scene": {"name": "frozen", "dim": 2, "dx": D, "dt": 1e-3},
         "numerics": {
             "alpha_r": 0.0,
             "ppe_form": ppe_form,
             "pressure_gradient": pressure_gradient,
             "surface_pressure": "particle",  # P = 0 on the top row (z = 0.29 m)
+            **numerics,
         },
         "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.4]}],
         "porous": [
@@ -305,6 +302,15 @@ def _frozen_head_error(ppe_form: str, pressure_gradient: str) -> tuple[float, fl
         ],
         "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.3]}],
     }
+
+
+def _frozen_head_error(ppe_form: str, pressure_gradient: str, **numerics) -> tuple[float, float]:
+    """The frozen block (``_frozen_block_raw``): the pressure after 30 steps whose
+    positions and velocities are reset each time (the PPE's answer for this arrangement
+    at rest, beta_N's lag converged; alpha_r = 0, the relaxation left out, unless
+    ``numerics`` says otherwise). Returns the max |head - level| [m] over the fluid,
+    and the largest speed one step gives [m/s]."""
+    raw = _frozen_block_raw(ppe_form, pressure_gradient, **numerics)
     scene = build_scene(config.parse_config(raw))
     nf = scene.facts.n_fluid
     step = jax.jit(make_step(scene.facts))
@@ -331,6 +337,50 @@ def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure()
     # block's surface: a spurious velocity (step.interface_pressure_gradient)
     err_renorm, speed_renorm = _frozen_head_error("consistent", "renormalised")
     assert err_renorm < 1e-6 and speed < 0.5 * speed_renorm  # 2.6 against 12.6 mm/s
+
+
+def test_mixed_relaxation_initial_keeps_the_fill_exact_and_pushes_a_sunk_particle_back():
+    """numerics.mixed_relaxation = "initial" (step.initial_kernel_sum): the rows whose
+    support mixes lattices keep the density-invariance term, aimed at their particle's
+    kernel sum in the fill. At rest on the fill the term is zero there, so the frozen
+    block's pressure is the same as with the term left out ("off"); a particle of such
+    a row pushed towards the floor is pushed back harder than with "off"."""
+    err = {
+        mode: _frozen_head_error("consistent", "interface", alpha_r=0.01, mixed_relaxation=mode)
+        for mode in ("off", "initial")
+    }
+    assert abs(err["initial"][0] - err["off"][0]) < 1e-9
+    up = {}
+    for mode in ("off", "initial"):
+        raw = _frozen_block_raw("consistent", "interface", alpha_r=0.01, mixed_relaxation=mode)
+        scene = build_scene(config.parse_config(raw))
+        nf, facts, start = scene.facts.n_fluid, scene.facts, scene.particles
+        assert (scene.boundary.relax_target is None) == (mode == "off")
+        x = np.asarray(start.x[:nf])
+        # the open-water particle on the floor row next to the block's side (mixed)
+        k = int(np.argmin(np.abs(x[:, 0] - (0.2 - 0.5 * D)) + np.abs(x[:, 1] - 0.5 * D)))
+        nbrs = _nbrs(scene)
+        step = jax.jit(make_step(facts))
+        particles = start
+        for _ in range(30):  # the fill's pressure, as _frozen_head_error
+            new, _, _ = step(particles, nbrs, scene.boundary, scene.params)
+            particles = start.set(p=new.p)
+        sunk = particles.set(x=particles.x.at[k, 1].add(-0.3 * D))
+        new, _, _ = step(sunk, nbrs, scene.boundary, scene.params)
+        pairs = neighbors.fluid_pairs(sunk.x, nbrs, facts, scene.boundary)
+        eps = scene_medium(sunk.x, scene.boundary, scene.params, facts).eps
+        vol_f = sunk.mass[:nf] / (eps * scene.params.rho)
+        vol_all = jnp.concatenate([vol_f, sunk.mass[nf:] / scene.params.rho])
+        assert bool(mixed_lattice(vol_f, vol_all, pairs)[k])
+        up[mode] = float(new.u[k, 1])
+    # after one step of 1 ms: 5.0 against 3.0 mm/s upwards (alpha_r = 0.01)
+    assert up["off"] > 0.0 and up["initial"] > 1.3 * up["off"]
+
+
+def test_mixed_relaxation_needs_the_consistent_ppe():
+    raw = _frozen_block_raw("thesis", "interface", mixed_relaxation="initial")
+    with pytest.raises(config.ConfigError, match="numerics.mixed_relaxation"):
+        config.parse_config(raw)
 
 
 def _one_step_velocity(pressure_gradient: str):
