@@ -128,11 +128,12 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     [beyond the thesis] The consistent PPE (``ppe.consistent_source``) leaves the
     density-invariance term out of the rows whose support mixes lattices
     (:func:`mixed_lattice`), where the lattice's s0 is not the kernel sum even with every
-    particle in place. Those rows then have nothing that holds their particles apart: at
-    the caisson's toes, where the 34-degree slope meets the floor, the open water beside
-    the mound's pore lattice sinks onto the floor within 0.1 s (the fill leaves a void
-    in the toe's tip, thinner than one pore spacing), and from there a jet grows along
-    the floor (1.5-2 m/s; ``docs/porous_interfaces.md``). With this target the mixed
+    particle in place. Only the minimum-pressure form's weak repulsion then holds their
+    particles apart: at the caisson's toes, where the 34-degree slope meets the floor,
+    the open water beside the mound's pore lattice sinks to within 2 mm of the floor in
+    0.1 s (the fill leaves a void in the toe's tip, thinner than one pore spacing), and
+    from there a jet grows along the floor (1.5-2 m/s; ``docs/porous_interfaces.md``).
+    With this target the mixed
     rows keep the term, aimed at the kernel sum their particle had in the fill, so the
     fill at rest gives the same pressure as without it. A particle keeps its target as
     it moves (the mound's seepage moves its particles by centimetres over a run; a
