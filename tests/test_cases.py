@@ -215,3 +215,17 @@ def test_kernel_level_reads_a_disordered_top_layer_closer_than_the_column_tops(d
     kernel = np.mean(kernel_level(moved, vol, column_centres(0.0, 0.16, cfg), 0.04, 0.16, gauge))
     assert columns < 0.12 - 0.2 * d
     assert abs(kernel - 0.12) < 0.15 * d
+
+
+def test_porous_column_variants_apply_to_a_config_with_the_mixed_relaxation():
+    """The thesis-numerics variant of porous_column / porous_block_at_rest also turns
+    numerics.mixed_relaxation off: with ppe_form = "thesis" the config refuses it, so a
+    case config that sets it could not run its variant."""
+    from porisph_jax.cases.porous_column import VARIANTS
+
+    cfg = load_case("porous_block_at_rest").override({"numerics.mixed_relaxation": "initial"})
+    for overrides in VARIANTS.values():
+        variant = cfg.override(overrides)
+        assert variant.numerics.ppe_form == "consistent" or (
+            variant.numerics.mixed_relaxation == "off"
+        )

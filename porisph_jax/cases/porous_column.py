@@ -68,6 +68,7 @@ VARIANTS = {  # [validation] switch -> the overrides of the variant it also runs
     "thesis_numerics": {
         "numerics.ppe_form": "thesis",
         "numerics.pressure_gradient": "renormalised",
+        "numerics.mixed_relaxation": "off",  # a term of the consistent PPE only
     },
 }
 
