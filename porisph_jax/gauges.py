@@ -43,7 +43,7 @@ import numpy as np
 
 from porisph_jax import kernels, marker_grid, neighbors, operators, porosity, xla_options
 from porisph_jax.state import Scene
-from porisph_jax.step import scene_medium
+from porisph_jax.step import scene_medium, volumes
 
 
 def piezometric_head(p, z, rho: float, g: float, datum: float):
@@ -102,8 +102,7 @@ def make_probe(scene: Scene, points, datum: float):
     def probe(particles, nbrs):
         x = particles.x
         eps = scene_medium(x, boundary, params, facts).eps
-        vol_f = particles.mass[:nf] / (eps * rho)
-        vol_all = jnp.concatenate([vol_f, particles.mass[nf:] / rho])
+        vol_f, vol_all = volumes(particles.mass, eps, rho, facts)
         head_all = piezometric_head(particles.p, x[:, -1], rho, g, datum)
         out = {"gauges": gauge_heads(pts, x[:nf], head_all[:nf], vol_f, facts.h, facts.dim, walls)}
         if facts.porous:

@@ -44,6 +44,14 @@ def scene_medium(x, boundary: Boundary, params, facts) -> Medium:
     return porosity.medium(x[:nf], boundary.porous, params, facts)
 
 
+def volumes(mass, eps, rho, facts: SceneFacts):
+    """(V_f, V_all): the fluid rows' volumes m / (eps rho_w) (§3) and, with the boundary
+    particles' m / rho_w appended, those of every neighbour."""
+    nf = facts.n_fluid
+    vol_f = mass[:nf] / (eps * rho)
+    return vol_f, _concat(vol_f, mass[nf:] / rho, facts)
+
+
 def lattice_references(vol_f, facts: SceneFacts):
     """(s0, c) of each row's own lattice, spacing V^(1/D): the kernel sum s0 that the
     density relaxation aims at (``ppe.source``) and the moment c of L = c I
@@ -133,22 +141,20 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     the open water beside the mound's pore lattice sinks to within 2 mm of the floor in
     0.1 s (the fill leaves a void in the toe's tip, thinner than one pore spacing), and
     from there a jet grows along the floor (1.5-2 m/s; ``docs/porous_interfaces.md``).
-    With this target the mixed
-    rows keep the term, aimed at the kernel sum their particle had in the fill, so the
-    fill at rest gives the same pressure as without it. A particle keeps its target as
-    it moves (the mound's seepage moves its particles by centimetres over a run; a
-    particle the basins move to the sea's surface keeps its own too). Opt-in: Case 1
-    runs to 3 s without the jet, but over the configs' 0.5-1 s window both cases' heads
-    are less steady and Case 2's exit gradient reads 100 % high at d = 10 mm.
+    With this target the mixed rows keep the term, aimed at the kernel sum their
+    particle had in the fill, so the fill at rest gives the same pressure as without it.
+    A particle keeps its target as it moves (the mound's seepage moves its particles by
+    centimetres over a run; a particle the basins move to the sea's surface keeps its
+    own too). Opt-in: Case 1 runs to 3 s without the jet, but over the configs' 0.5-1 s
+    window both cases' heads are less steady and Case 2's exit gradient reads 100 % high
+    at d = 10 mm.
     """
-    nf = facts.n_fluid
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(particles.x, boundary, facts)
     )
     pairs = neighbors.fluid_pairs(particles.x, nbrs, facts, boundary)
     eps = scene_medium(particles.x, boundary, params, facts).eps
-    vol_f = particles.mass[:nf] / (eps * params.rho)
-    vol_all = _concat(vol_f, particles.mass[nf:] / params.rho, facts)
+    vol_f, vol_all = volumes(particles.mass, eps, params.rho, facts)
     return operators.kernel_sum(vol_f, vol_all, pairs, facts)
 
 
@@ -216,8 +222,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         else:
             medium = medium_fn(x, pairs, facts)
         eps, cr = medium.eps, medium.cr
-        vol_f = particles.mass[:nf] / (eps * rho)
-        vol_all = _concat(vol_f, particles.mass[nf:] / rho, facts)
+        vol_f, vol_all = volumes(particles.mass, eps, rho, facts)
         is_fluid_nbr = pairs.j < nf
         eps_all = _concat(eps, jnp.ones((facts.n_solid,), x.dtype), facts)
         # §3: ``dpairs`` carry the weights of the density-dependent sums, ``row_scale``

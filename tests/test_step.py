@@ -18,7 +18,7 @@ from jax.extend import core as jex
 
 from porisph_jax import config, free_surface, neighbors, simulate
 from porisph_jax.scene import build_scene
-from porisph_jax.step import make_step, mixed_lattice, scene_medium
+from porisph_jax.step import make_step, mixed_lattice, scene_medium, volumes
 
 D = 0.02
 
@@ -304,25 +304,42 @@ def _frozen_block_raw(ppe_form: str, pressure_gradient: str, **numerics) -> dict
     }
 
 
-def _frozen_head_error(ppe_form: str, pressure_gradient: str, **numerics) -> tuple[float, float]:
-    """The frozen block (``_frozen_block_raw``): the pressure after 30 steps whose
-    positions and velocities are reset each time (the PPE's answer for this arrangement
-    at rest, beta_N's lag converged; alpha_r = 0, the relaxation left out, unless
-    ``numerics`` says otherwise). Returns the max |head - level| [m] over the fluid,
-    and the largest speed one step gives [m/s]."""
-    raw = _frozen_block_raw(ppe_form, pressure_gradient, **numerics)
+def _frozen_pressure(raw: dict):
+    """The scene of ``raw`` with the pressure of 30 steps whose positions and velocities
+    are reset each time (the PPE's answer for this arrangement at rest, beta_N's lag
+    converged): (scene, nbrs, jitted step, the start with that pressure, the last
+    step's output)."""
     scene = build_scene(config.parse_config(raw))
-    nf = scene.facts.n_fluid
     step = jax.jit(make_step(scene.facts))
     nbrs, start = _nbrs(scene), scene.particles
     particles = start
     for _ in range(30):
         new, _, _ = step(particles, nbrs, scene.boundary, scene.params)
         particles = start.set(p=new.p)
+    return scene, nbrs, step, particles, new
+
+
+def _frozen_head_error(ppe_form: str, pressure_gradient: str, **numerics) -> tuple[float, float]:
+    """The frozen block (``_frozen_block_raw``) at its ``_frozen_pressure`` (alpha_r = 0,
+    the relaxation left out, unless ``numerics`` says otherwise). Returns the max
+    |head - level| [m] over the fluid, and the largest speed one step gives [m/s]."""
+    scene, _, _, start, new = _frozen_pressure(
+        _frozen_block_raw(ppe_form, pressure_gradient, **numerics)
+    )
+    nf = scene.facts.n_fluid
     x, p = np.asarray(start.x[:nf]), np.asarray(new.p[:nf])
     head = p / (1000.0 * 9.81) + x[:, 1]
     u = np.asarray(new.u[:nf])
     return float(np.max(np.abs(head - 0.29))), float(np.max(np.abs(u)))
+
+
+def _mixed_rows(scene, particles, nbrs):
+    """(n_fluid,) ``step.mixed_lattice`` of the scene's fluid rows at ``particles``."""
+    facts = scene.facts
+    pairs = neighbors.fluid_pairs(particles.x, nbrs, facts, scene.boundary)
+    eps = scene_medium(particles.x, scene.boundary, scene.params, facts).eps
+    vol_f, vol_all = volumes(particles.mass, eps, scene.params.rho, facts)
+    return mixed_lattice(vol_f, vol_all, pairs)
 
 
 def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure():
@@ -345,34 +362,21 @@ def test_mixed_relaxation_initial_keeps_the_fill_exact_and_pushes_a_sunk_particl
     kernel sum in the fill. At rest on the fill the term is zero there, so the frozen
     block's pressure is the same as with the term left out ("off"); a particle of such
     a row pushed towards the floor is pushed back harder than with "off"."""
-    err = {
-        mode: _frozen_head_error("consistent", "interface", alpha_r=0.01, mixed_relaxation=mode)
-        for mode in ("off", "initial")
-    }
-    assert abs(err["initial"][0] - err["off"][0]) < 1e-9
-    up = {}
+    head, up = {}, {}
     for mode in ("off", "initial"):
         raw = _frozen_block_raw("consistent", "interface", alpha_r=0.01, mixed_relaxation=mode)
-        scene = build_scene(config.parse_config(raw))
-        nf, facts, start = scene.facts.n_fluid, scene.facts, scene.particles
+        scene, nbrs, step, particles, new = _frozen_pressure(raw)
+        nf = scene.facts.n_fluid
         assert (scene.boundary.relax_target is None) == (mode == "off")
-        x = np.asarray(start.x[:nf])
+        head[mode] = np.asarray(new.p[:nf]) / (1000.0 * 9.81) + np.asarray(particles.x[:nf, 1])
+        x = np.asarray(particles.x[:nf])
         # the open-water particle on the floor row next to the block's side (mixed)
         k = int(np.argmin(np.abs(x[:, 0] - (0.2 - 0.5 * D)) + np.abs(x[:, 1] - 0.5 * D)))
-        nbrs = _nbrs(scene)
-        step = jax.jit(make_step(facts))
-        particles = start
-        for _ in range(30):  # the fill's pressure, as _frozen_head_error
-            new, _, _ = step(particles, nbrs, scene.boundary, scene.params)
-            particles = start.set(p=new.p)
         sunk = particles.set(x=particles.x.at[k, 1].add(-0.3 * D))
         new, _, _ = step(sunk, nbrs, scene.boundary, scene.params)
-        pairs = neighbors.fluid_pairs(sunk.x, nbrs, facts, scene.boundary)
-        eps = scene_medium(sunk.x, scene.boundary, scene.params, facts).eps
-        vol_f = sunk.mass[:nf] / (eps * scene.params.rho)
-        vol_all = jnp.concatenate([vol_f, sunk.mass[nf:] / scene.params.rho])
-        assert bool(mixed_lattice(vol_f, vol_all, pairs)[k])
+        assert bool(_mixed_rows(scene, sunk, nbrs)[k])
         up[mode] = float(new.u[k, 1])
+    assert np.max(np.abs(head["initial"] - head["off"])) < 1e-9
     # after one step of 1 ms: 5.0 against 3.0 mm/s upwards (alpha_r = 0.01)
     assert up["off"] > 0.0 and up["initial"] > 1.3 * up["off"]
 
@@ -405,12 +409,8 @@ def _one_step_velocity(pressure_gradient: str):
     scene = dataclasses.replace(scene, particles=start)
     nbrs = _nbrs(scene)
     new, _, _ = jax.jit(make_step(facts))(start, nbrs, scene.boundary, scene.params)
-    pairs = neighbors.fluid_pairs(start.x, nbrs, facts, scene.boundary)
-    rho = scene.params.rho
     eps = scene_medium(start.x, scene.boundary, scene.params, facts).eps
-    vol_f = start.mass[:nf] / (eps * rho)
-    vol_all = jnp.concatenate([vol_f, start.mass[nf:] / rho])
-    plain = (eps >= 1.0) & ~mixed_lattice(vol_f, vol_all, pairs)
+    plain = (eps >= 1.0) & ~_mixed_rows(scene, start, nbrs)
     return np.asarray(new.u[:nf]), np.asarray(plain)
 
 
