@@ -18,7 +18,7 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   "interface" | "interface_shifted": L^-1, porous),
                   ppe_form = "thesis" (or "consistent"),
                   surface_relaxation = "off" (or "compressed"),
-                  mixed_relaxation = "off" (or "initial": consistent PPE, porous)
+                  mixed_relaxation = "off" (or "initial" | "fill": consistent PPE, porous)
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -154,7 +154,8 @@ class NumericsSection:
     the cut support cannot be the reason ("compressed", ``ppe.relaxed_rows``);
     mixed_relaxation: with ppe_form = "consistent", the rows whose support mixes
     lattices drop the density-invariance term ("off") or keep it, aimed at the kernel
-    sum each particle had in the initial fill ("initial", ``step.initial_kernel_sum``)."""
+    sum each particle had in the initial fill ("initial", ``step.initial_kernel_sum``),
+    or keep it so only in the rows that mixed lattices in the fill ("fill")."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -708,7 +709,7 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "mixed_relaxation": _Key(
         "choice",
         "the density-invariance term where lattices mix (consistent PPE)",
-        choices=("off", "initial"),
+        choices=("off", "initial", "fill"),
     ),
 }
 _BOX_KEY = {

@@ -923,7 +923,7 @@ def build_scene_with_notes(cfg: SceneConfig, check_dt: bool = True) -> tuple[Sce
         materials=materials(cfg) if facts.porous else None,
         dtype=dtype,
     )
-    if facts.mixed_relaxation == "initial":
+    if facts.mixed_relaxation != "off":
         boundary = boundary.set(
             relax_target=sph_step.initial_kernel_sum(particles, boundary, params, facts)
         )

@@ -80,8 +80,9 @@ class SceneFacts:
         free-surface particle in their support, ``ppe.source``) or "compressed" (those
         rows keep it where their kernel sum exceeds s0).
       mixed_relaxation: "off" (with ppe_form "consistent", no density-invariance term
-        in the rows whose support mixes lattices) or "initial" (those rows aim it at
-        ``Boundary.relax_target``, ``step.initial_kernel_sum``).
+        in the rows whose support mixes lattices), "initial" (those rows aim it at
+        ``Boundary.relax_target``, ``step.initial_kernel_sum``) or "fill" (only those
+        that mixed in the fill do).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
       coarse_cell: the CG preconditioner's coarse cells, in units of d (0: Jacobi
@@ -263,8 +264,9 @@ class Boundary(_Replace):
     boundary particles are theirs.
     relax_target: (n_fluid,) the kernel sum of each fluid particle in the initial fill
     (``step.initial_kernel_sum``), the density-invariance target of the rows whose
-    support mixes lattices with ``numerics.mixed_relaxation = "initial"`` (None
-    otherwise). Fluid data, kept here as fixed data of the scene.
+    support mixes lattices with ``numerics.mixed_relaxation = "initial"``; with "fill"
+    0 in the rows that did not mix in the fill (None with "off"). Fluid data, kept here
+    as fixed data of the scene.
     """
 
     normal: Array

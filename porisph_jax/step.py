@@ -131,7 +131,9 @@ def mixed_lattice(vol_rows, vol_all, pairs):
 
 def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params, facts):
     """(n_fluid,) sum_j V_j W_ij of every fluid row in the initial fill (§3, §5):
-    ``Boundary.relax_target`` with ``numerics.mixed_relaxation = "initial"``.
+    ``Boundary.relax_target`` with ``numerics.mixed_relaxation = "initial"``; with
+    "fill", 0 in the rows whose support does not mix lattices in the fill (they drop the
+    term if they come to mix, as with "off").
 
     [beyond the thesis] The consistent PPE (``ppe.consistent_source``) leaves the
     density-invariance term out of the rows whose support mixes lattices
@@ -145,9 +147,11 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     particle had in the fill, so the fill at rest gives the same pressure as without it.
     A particle keeps its target as it moves (the mound's seepage moves its particles by
     centimetres over a run; a particle the basins move to the sea's surface keeps its
-    own too). Opt-in: Case 1 runs to 3 s without the jet, but over the configs' 0.5-1 s
-    window both cases' heads are less steady and Case 2's exit gradient reads 100 % high
-    at d = 10 mm.
+    own too). With "initial" a row that comes to mix later (a pore particle sliding
+    along a sheet pile, open water reaching the mound) is aimed at a kernel sum of
+    another arrangement, and Case 2's cell between the piles takes pressure jumps of
+    100-170 mm of head; with "fill" such rows drop the term, and both caisson cases run
+    to 3 s without the jet or the jumps (the configs' setting).
     """
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(particles.x, boundary, facts)
@@ -155,7 +159,10 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     pairs = neighbors.fluid_pairs(particles.x, nbrs, facts, boundary)
     eps = scene_medium(particles.x, boundary, params, facts).eps
     vol_f, vol_all = volumes(particles.mass, eps, params.rho, facts)
-    return operators.kernel_sum(vol_f, vol_all, pairs, facts)
+    ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
+    if facts.mixed_relaxation == "fill":
+        return jnp.where(mixed_lattice(vol_f, vol_all, pairs), ksum, 0.0)
+    return ksum
 
 
 def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixed):
@@ -306,10 +313,12 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         if facts.porous and (consistent or open_plain):
             mixed = mixed_lattice(vol_f, vol_all, pairs)
         if consistent and facts.porous:
-            if facts.mixed_relaxation == "initial":  # the fill's own kernel sum
-                ksum_ref = jnp.where(mixed, boundary.relax_target, ksum_ref)
-            else:  # s0 is not the kernel sum where lattices meet
-                relax = relax & ~mixed
+            dropped = mixed  # s0 is not the kernel sum where lattices meet
+            if facts.mixed_relaxation != "off":  # the fill's own kernel sum, where kept
+                keep = mixed & (boundary.relax_target > 0.0)
+                ksum_ref = jnp.where(keep, boundary.relax_target, ksum_ref)
+                dropped = mixed & ~keep
+            relax = relax & ~dropped
         if consistent:  # [beyond the thesis] div (k grad P) with the body-force carry
             kpair = ppe.pair_mobility(eps / cr_p, is_fluid_nbr, pairs)
             src = ppe.consistent_source(

@@ -356,29 +356,38 @@ def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure()
     assert err_renorm < 1e-6 and speed < 0.5 * speed_renorm  # 2.6 against 12.6 mm/s
 
 
-def test_mixed_relaxation_initial_keeps_the_fill_exact_and_pushes_a_sunk_particle_back():
+def test_mixed_relaxation_keeps_the_fill_exact_and_pushes_a_sunk_particle_back():
     """numerics.mixed_relaxation = "initial" (step.initial_kernel_sum): the rows whose
     support mixes lattices keep the density-invariance term, aimed at their particle's
-    kernel sum in the fill. At rest on the fill the term is zero there, so the frozen
-    block's pressure is the same as with the term left out ("off"); a particle of such
-    a row pushed towards the floor is pushed back harder than with "off"."""
-    head, up = {}, {}
-    for mode in ("off", "initial"):
+    kernel sum in the fill; "fill": only the rows that mixed in the fill do (their
+    target is "initial"'s, 0 elsewhere). At rest on the fill the term is zero there, so
+    the frozen block's pressure is the same as with the term left out ("off"); a
+    particle of such a row pushed towards the floor is pushed back harder than with
+    "off"."""
+    head, up, target, mixed = {}, {}, {}, None
+    for mode in ("off", "initial", "fill"):
         raw = _frozen_block_raw("consistent", "interface", alpha_r=0.01, mixed_relaxation=mode)
         scene, nbrs, step, particles, new = _frozen_pressure(raw)
         nf = scene.facts.n_fluid
         assert (scene.boundary.relax_target is None) == (mode == "off")
+        target[mode] = scene.boundary.relax_target
         head[mode] = np.asarray(new.p[:nf]) / (1000.0 * 9.81) + np.asarray(particles.x[:nf, 1])
         x = np.asarray(particles.x[:nf])
+        mixed = np.asarray(_mixed_rows(scene, particles, nbrs))
         # the open-water particle on the floor row next to the block's side (mixed)
         k = int(np.argmin(np.abs(x[:, 0] - (0.2 - 0.5 * D)) + np.abs(x[:, 1] - 0.5 * D)))
         sunk = particles.set(x=particles.x.at[k, 1].add(-0.3 * D))
         new, _, _ = step(sunk, nbrs, scene.boundary, scene.params)
-        assert bool(_mixed_rows(scene, sunk, nbrs)[k])
+        assert mixed[k] and bool(_mixed_rows(scene, sunk, nbrs)[k])
         up[mode] = float(new.u[k, 1])
+    assert 0 < mixed.sum() < len(mixed)
+    np.testing.assert_array_equal(
+        np.asarray(target["fill"]), np.where(mixed, np.asarray(target["initial"]), 0.0)
+    )
     assert np.max(np.abs(head["initial"] - head["off"])) < 1e-9
+    assert np.max(np.abs(head["fill"] - head["off"])) < 1e-9
     # after one step of 1 ms: 5.0 against 3.0 mm/s upwards (alpha_r = 0.01)
-    assert up["off"] > 0.0 and up["initial"] > 1.3 * up["off"]
+    assert up["off"] > 0.0 and up["initial"] > 1.3 * up["off"] and up["fill"] > 1.3 * up["off"]
 
 
 def test_mixed_relaxation_needs_the_consistent_ppe():
