@@ -150,7 +150,7 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     own too). With "initial" a row that comes to mix later (a pore particle sliding
     along a sheet pile, open water reaching the mound) is aimed at a kernel sum of
     another arrangement, and Case 2's cell between the piles takes pressure jumps of
-    100-170 mm of head; with "fill" such rows drop the term, and both caisson cases run
+    110-190 mm of head; with "fill" such rows drop the term, and both caisson cases run
     to 3 s without the jet or the jumps (the configs' setting).
     """
     nbrs = neighbors.neighbor_fn(facts).allocate(
