@@ -175,21 +175,29 @@ def hold_at_walls(x_new, u_new, pairs, x_all, boundary, n_fluid: int, n_wall: in
     free-surface particle (P = 0: a surge tip, a splash, the water line on a wall) feels
     none: it can sink through the wall's layers and leave the tank (the porous column
     and the falling-slab impacts lost 0.5 % of their water that way). Each fluid
-    particle's nearest wall particle j (among its neighbours) gives the local wall
-    surface, the marker X_J = x_j + d_j n_j and the normal n_j; a particle whose new
-    position lies behind it, s = (x - X_J) . n_j < 0, is put back on the surface,
-    x <- x - s n_j, and the part of its velocity into the wall is removed (tangential
-    motion kept). At rest and in ordinary flow no particle comes near (the first fluid
-    layer stays ~d from the surface), so nothing changes there.
+    particle's wall neighbour j with the nearest marker X_J = x_j + d_j n_j (the point
+    of the surface it stands for) gives the local wall surface and its normal n_j; a
+    particle whose new position lies behind it, s = (x - X_J) . n_j < 0, is put back on
+    the surface, x <- x - s n_j, and the part of its velocity into the wall is removed
+    (tangential motion kept). At rest and in ordinary flow no particle comes near (the
+    first fluid layer stays ~d from the surface), so nothing changes there. The nearest
+    marker, not the nearest wall particle: at a convex corner whose face is off the wall
+    lattice (the caisson's harbour face, x = 0.185 m, with its last wall column at
+    0.175 m at d = 10 mm) the nearest particle can be the other face's, whose plane runs
+    on beyond the corner, and a particle beside the face was moved 1 cm down onto the
+    base's plane (a pressure pulse of 1.3 kPa at the corner).
     """
     is_wall = pairs.valid & (pairs.j >= n_fluid) & (pairs.j < n_fluid + n_wall)
-    r = jnp.where(is_wall, pairs.r, jnp.inf)
+    b_all = jnp.clip(pairs.j - n_fluid, 0, n_wall - 1)
+    markers = (
+        x_all[jnp.clip(pairs.j, 0, x_all.shape[0] - 1)]
+        + boundary.dist[b_all][..., None] * boundary.normal[b_all]
+    )
+    r = jnp.where(is_wall, jnp.sum((x_new[:, None, :] - markers) ** 2, axis=-1), jnp.inf)
     k = jnp.argmin(r, axis=1)
     has = jnp.isfinite(jnp.min(r, axis=1))
-    j = jnp.take_along_axis(pairs.j, k[:, None], axis=1)[:, 0]
-    b = jnp.clip(j - n_fluid, 0, n_wall - 1)
-    normal, dist = boundary.normal[b], boundary.dist[b]
-    marker = x_all[jnp.clip(j, 0, x_all.shape[0] - 1)] + dist[:, None] * normal
+    marker = jnp.take_along_axis(markers, k[:, None, None], axis=1)[:, 0]
+    normal = boundary.normal[jnp.take_along_axis(b_all, k[:, None], axis=1)[:, 0]]
     s = jnp.sum((x_new - marker) * normal, axis=-1)
     held = has & (s < 0.0)
     x_out = jnp.where(held[:, None], x_new - s[:, None] * normal, x_new)

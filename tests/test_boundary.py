@@ -44,6 +44,44 @@ def test_a_particle_moved_behind_the_floor_is_put_back_on_it_and_stops_sinking()
     np.testing.assert_array_equal(uo[others], u_new[others])
 
 
+def test_a_particle_beside_a_convex_corner_off_the_wall_lattice_is_not_moved():
+    """The caisson's case: a box whose face (x = 0.185 m) is off the wall lattice of
+    d = 10 mm (its last wall column at 0.175 m). A particle just beside the face, above
+    the base's level, has the base's corner particle as its nearest wall particle; it is
+    in front of the face's surface and must stay where it is (it was moved 1 cm down
+    onto the base's plane). One that went 2 mm into the face is put back on it."""
+    d = 0.01
+    raw = {
+        "scene": {"name": "corner", "dim": 2, "dx": d, "t_end": 0.1, "dt": 1e-3},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.25]}],
+        "wall": [
+            {"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.3]},
+            {"shape": "box", "min": [0.1, 0.15], "max": [0.185, 0.3]},
+        ],
+    }
+    scene = build_scene(config.parse_config(raw))
+    facts, nf = scene.facts, scene.facts.n_fluid
+    x = scene.particles.x
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    pairs = neighbors.fluid_pairs(x, nbrs, facts, scene.boundary)
+    x_f = np.asarray(x[:nf])
+    beside = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.155], axis=1)))
+    into = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.2], axis=1)))
+    x_new = x_f.copy()
+    x_new[beside] = [0.1889, 0.159]  # 3.9 mm beside the face, 9 mm above the base
+    x_new[into] = [0.183, 0.2]  # 2 mm into the face
+    xo, _, held = boundary.hold_at_walls(
+        jnp.asarray(x_new), jnp.zeros_like(x[:nf]), pairs, x, scene.boundary, nf, facts.n_wall
+    )
+    xo, held = np.asarray(xo), np.asarray(held)
+    assert not held[beside]
+    np.testing.assert_array_equal(xo[beside], x_new[beside])
+    assert held[into]
+    np.testing.assert_allclose(xo[into], [0.185, 0.2], atol=1e-12)
+
+
 def test_the_gradient_sees_the_neumann_wall_pressure_of_the_ppe():
     """A boundary neighbour of row i takes P_i + rho f . (x_j - x_i) (§5), not its
     Shepard value: under fluid at 10 kPa it is ~10 kPa whatever its marker sees."""
