@@ -18,14 +18,19 @@ def _tank():
     return build_scene(config.parse_config(raw))
 
 
-def test_a_particle_moved_behind_the_floor_is_put_back_on_it_and_stops_sinking():
-    scene = _tank()
-    facts, nf = scene.facts, scene.facts.n_fluid
-    x = scene.particles.x
+def _fluid_pairs(scene):
+    """The fluid rows' pairs of the scene's initial state."""
+    x, facts = scene.particles.x, scene.facts
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(x, scene.boundary, facts)
     )
-    pairs = neighbors.fluid_pairs(x, nbrs, facts, scene.boundary)
+    return neighbors.fluid_pairs(x, nbrs, facts, scene.boundary)
+
+
+def test_a_particle_moved_behind_the_floor_is_put_back_on_it_and_stops_sinking():
+    scene = _tank()
+    facts, nf = scene.facts, scene.facts.n_fluid
+    x, pairs = scene.particles.x, _fluid_pairs(scene)
     x_f = np.asarray(x[:nf])
     bottom_mid = int(np.argmin(np.abs(x_f[:, 0] - 0.1) + 10 * x_f[:, 1]))
     x_new = x_f.copy()
@@ -61,11 +66,7 @@ def test_a_particle_beside_a_convex_corner_off_the_wall_lattice_is_not_moved():
     }
     scene = build_scene(config.parse_config(raw))
     facts, nf = scene.facts, scene.facts.n_fluid
-    x = scene.particles.x
-    nbrs = neighbors.neighbor_fn(facts).allocate(
-        neighbors.union_positions(x, scene.boundary, facts)
-    )
-    pairs = neighbors.fluid_pairs(x, nbrs, facts, scene.boundary)
+    x, pairs = scene.particles.x, _fluid_pairs(scene)
     x_f = np.asarray(x[:nf])
     beside = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.155], axis=1)))
     into = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.2], axis=1)))
