@@ -168,7 +168,7 @@ def _hold(x_old, x_new, u_new, walls):
     return x_new, u_new, held
 
 
-def hold_at_walls(x_new, u_new, pairs, x_all, boundary, n_fluid: int, n_wall: int):
+def hold_at_walls(x_new, u_new, pairs, x_all, boundary, facts):
     """Keep fluid particles out of the ordinary walls: (x, u, held), held (n,) bool.
 
     [beyond the thesis] The walls repel the fluid through the pressure only, and a
@@ -187,17 +187,16 @@ def hold_at_walls(x_new, u_new, pairs, x_all, boundary, n_fluid: int, n_wall: in
     on beyond the corner, and a particle beside the face was moved 1 cm down onto the
     base's plane (a pressure pulse of 1.3 kPa at the corner).
     """
+    n_fluid, n_wall = facts.n_fluid, facts.n_wall
     is_wall = pairs.valid & (pairs.j >= n_fluid) & (pairs.j < n_fluid + n_wall)
     b_all = jnp.clip(pairs.j - n_fluid, 0, n_wall - 1)
-    markers = (
-        x_all[jnp.clip(pairs.j, 0, x_all.shape[0] - 1)]
-        + boundary.dist[b_all][..., None] * boundary.normal[b_all]
-    )
-    r = jnp.where(is_wall, jnp.sum((x_new[:, None, :] - markers) ** 2, axis=-1), jnp.inf)
+    wall_markers = neighbors.markers(x_all, boundary, facts)
+    r2 = jnp.sum((x_new[:, None, :] - wall_markers[b_all]) ** 2, axis=-1)
+    r = jnp.where(is_wall, r2, jnp.inf)
     k = jnp.argmin(r, axis=1)
     has = jnp.isfinite(jnp.min(r, axis=1))
-    marker = jnp.take_along_axis(markers, k[:, None, None], axis=1)[:, 0]
-    normal = boundary.normal[jnp.take_along_axis(b_all, k[:, None], axis=1)[:, 0]]
+    b = jnp.take_along_axis(b_all, k[:, None], axis=1)[:, 0]
+    marker, normal = wall_markers[b], boundary.normal[b]
     s = jnp.sum((x_new - marker) * normal, axis=-1)
     held = has & (s < 0.0)
     x_out = jnp.where(held[:, None], x_new - s[:, None] * normal, x_new)

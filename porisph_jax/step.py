@@ -420,9 +420,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         u_new = u_star - scale_p * grad_p / rho
         x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
         if facts.n_wall > 0:
-            x_new, u_new, wall_held = bc.hold_at_walls(
-                x_new, u_new, pairs, x, boundary, nf, facts.n_wall
-            )
+            x_new, u_new, wall_held = bc.hold_at_walls(x_new, u_new, pairs, x, boundary, facts)
         if facts.thin:  # no fluid particle crosses a thin wall (§8)
             x_new, u_new, held = bc.hold_at_thin_walls(x_f, x_new, u_new, boundary.thin)
 

@@ -38,7 +38,7 @@ def test_a_particle_moved_behind_the_floor_is_put_back_on_it_and_stops_sinking()
     u_new = np.zeros_like(x_f)
     u_new[bottom_mid] = [0.3, -2.0]
     xo, uo, held = boundary.hold_at_walls(
-        jnp.asarray(x_new), jnp.asarray(u_new), pairs, x, scene.boundary, nf, facts.n_wall
+        jnp.asarray(x_new), jnp.asarray(u_new), pairs, x, scene.boundary, facts
     )
     xo, uo, held = map(np.asarray, (xo, uo, held))
     assert held.sum() == 1 and held[bottom_mid]
@@ -74,7 +74,7 @@ def test_a_particle_beside_a_convex_corner_off_the_wall_lattice_is_not_moved():
     x_new[beside] = [0.1889, 0.159]  # 3.9 mm beside the face, 9 mm above the base
     x_new[into] = [0.183, 0.2]  # 2 mm into the face
     xo, _, held = boundary.hold_at_walls(
-        jnp.asarray(x_new), jnp.zeros_like(x[:nf]), pairs, x, scene.boundary, nf, facts.n_wall
+        jnp.asarray(x_new), jnp.zeros_like(x[:nf]), pairs, x, scene.boundary, facts
     )
     xo, held = np.asarray(xo), np.asarray(held)
     assert not held[beside]
