@@ -18,6 +18,7 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   "interface" | "interface_shifted": L^-1, porous),
                   ppe_form = "thesis" (or "consistent"),
                   surface_relaxation = "off" (or "compressed"),
+                  surface_wall_cover = "particles" (or "behind"),
                   mixed_relaxation = "off" (or "initial" | "fill": consistent PPE, porous)
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
@@ -155,7 +156,11 @@ class NumericsSection:
     mixed_relaxation: with ppe_form = "consistent", the rows whose support mixes
     lattices drop the density-invariance term ("off") or keep it, aimed at the kernel
     sum each particle had in the initial fill ("initial", ``step.initial_kernel_sum``),
-    or keep it so only in the rows that mixed lattices in the fill ("fill")."""
+    or keep it so only in the rows that mixed lattices in the fill ("fill");
+    surface_wall_cover: which wall particles cover a particle in the free-surface scan
+    (§7): every one in the cone or disc ("particles", the thesis) or only those whose
+    wall's surface the scan point lies behind ("behind",
+    ``free_surface.behind_walls``)."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -176,6 +181,7 @@ class NumericsSection:
     h_over_d: float = 1.2
     surface_relaxation: str = "off"
     mixed_relaxation: str = "off"
+    surface_wall_cover: str = "particles"
 
 
 @dataclass(frozen=True)
@@ -710,6 +716,11 @@ _NUMERICS_KEYS: dict[str, _Key] = {
         "choice",
         "the density-invariance term where lattices mix (consistent PPE)",
         choices=("off", "initial", "fill"),
+    ),
+    "surface_wall_cover": _Key(
+        "choice",
+        "the wall particles that cover a particle in the free-surface scan",
+        choices=("particles", "behind"),
     ),
 }
 _BOX_KEY = {

@@ -5,6 +5,8 @@ lambda <= 0.20 free surface, lambda > 0.75 interior, in between the umbrella sca
 i is on the surface unless a neighbour lies in the cone of half-angle pi/4 around the
 outward normal (|x_j - x_i| < sqrt(2) H_i) or in the scan disc |x_j - T| < H_i beyond it,
 with T = x_i + H_i n_i and H_i = hk / eps_i^(1/D) (1.2 d / eps_i^(1/D) in the thesis).
+With ``numerics.surface_wall_cover = "behind"`` a wall particle covers only where T lies
+behind its wall's surface (:func:`behind_walls`).
 """
 
 from __future__ import annotations
@@ -63,17 +65,51 @@ def surface_geometry(vol_all, pairs) -> SurfaceGeometry:
     return SurfaceGeometry(lmat=lmat, lam=lam, normal=normal)
 
 
-def detect(vol_all, pairs, eps_rows, facts, geometry: SurfaceGeometry | None = None):
-    """Boolean (R,) free-surface flag for the fluid rows (§7)."""
+def detect(vol_all, pairs, eps_rows, facts, geometry: SurfaceGeometry | None = None, boundary=None):
+    """Boolean (R,) free-surface flag for the fluid rows (§7).
+
+    ``boundary``: the scene's ``Boundary``, needed with ``facts.surface_wall_cover ==
+    "behind"`` (:func:`behind_walls`); unused otherwise.
+    """
     geometry = geometry if geometry is not None else surface_geometry(vol_all, pairs)
     with jax.named_scope(SCOPE):
-        return _umbrella(geometry, pairs, eps_rows, facts)
+        big_h = facts.h / eps_rows ** (1.0 / facts.dim)
+        cover = pairs.valid
+        if facts.surface_wall_cover == "behind" and facts.n_wall > 0:
+            cover = cover & behind_walls(geometry.normal, big_h, pairs, boundary, facts)
+        return _umbrella(geometry, pairs, big_h, cover)
 
 
-def _umbrella(geometry: SurfaceGeometry, pairs, eps_rows, facts):
-    """The thresholds on lambda_i and the umbrella scan of :func:`detect`."""
+def behind_walls(normal, big_h, pairs, boundary, facts):
+    """(R, K) bool: neighbour j may cover row i in the umbrella scan (§7).
+
+    [beyond the thesis] True for fluid and thin-wall neighbours; a wall particle j
+    covers only where the scan point T_i = x_i + H_i n_i lies behind its wall's
+    surface, the plane through its marker X_j = x_j + d_j n_j with normal n_j:
+    (T_i - X_j) . n_j = r_ij . n_j + H_i n_i . n_j - d_j < 0. Then the void that n_i
+    points into is the wall. With every wall particle covering (the thesis), a pore
+    particle at the wetting front beside a side wall is covered by the wall particles
+    below it in its cone of radius sqrt(2) H_i (31 mm at eps = 0.4, hk = 1.4 d), takes a
+    PPE pressure instead of the surface's and is pushed down ahead of the front
+    (``water_clock``, docs/kernel_width.md). A particle on a floor (n_i down) or
+    against a wall (n_i into it) is still covered.
+    """
+    nf = facts.n_fluid
+    jb = jnp.clip(pairs.j - nf, 0, facts.n_solid - 1)
+    n_j = boundary.normal[jb]
+    height = (
+        jnp.sum(pairs.rij * n_j, axis=-1)
+        + big_h[:, None] * jnp.sum(normal[:, None, :] * n_j, axis=-1)
+        - boundary.dist[jb]
+    )
+    is_wall = (pairs.j >= nf) & (pairs.j < nf + facts.n_wall)
+    return ~is_wall | (height < 0.0)
+
+
+def _umbrella(geometry: SurfaceGeometry, pairs, big_h, cover):
+    """The thresholds on lambda_i and the umbrella scan of :func:`detect`; ``cover``
+    (R, K): the pairs that may cover (valid, and :func:`behind_walls` where it acts)."""
     lam, normal = geometry.lam, geometry.normal
-    big_h = facts.h / eps_rows ** (1.0 / facts.dim)
     xji = -pairs.rij
     r = jnp.where(pairs.valid, pairs.r, jnp.inf)
     near = r < math.sqrt(2.0) * big_h[:, None]
@@ -81,7 +117,7 @@ def _umbrella(geometry: SurfaceGeometry, pairs, eps_rows, facts):
     in_cone = near & (cos_angle > math.cos(math.pi / 4.0) * r)
     to_scan = xji - big_h[:, None, None] * normal[:, None, :]
     in_disc = ~near & (jnp.sum(to_scan**2, axis=-1) < big_h[:, None] ** 2)
-    covered = jnp.any(pairs.valid & (in_cone | in_disc), axis=1)
+    covered = jnp.any(cover & (in_cone | in_disc), axis=1)
     return (lam <= LAMBDA_SURFACE) | ((lam <= LAMBDA_INTERIOR) & ~covered)
 
 

@@ -809,6 +809,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         h_over_d=float(cfg.numerics.h_over_d),
         surface_relaxation=cfg.numerics.surface_relaxation,
         mixed_relaxation=cfg.numerics.mixed_relaxation if len(ps.porous_x) > 0 else "off",
+        surface_wall_cover=cfg.numerics.surface_wall_cover if ps.n_wall > 0 else "particles",
     )
     n_coarse = facts.n_coarse
     if n_coarse > MAX_COARSE_CELLS:

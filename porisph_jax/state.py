@@ -83,6 +83,9 @@ class SceneFacts:
         in the rows whose support mixes lattices), "initial" (those rows aim it at
         ``Boundary.relax_target``, ``step.initial_kernel_sum``) or "fill" (only those
         that mixed in the fill do).
+      surface_wall_cover: "particles" (every wall particle in the free-surface scan's
+        cone or disc covers, the thesis) or "behind" (only those whose wall surface the
+        scan point lies behind, ``free_surface.behind_walls``).
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
       coarse_cell: the CG preconditioner's coarse cells, in units of d (0: Jacobi
@@ -111,6 +114,7 @@ class SceneFacts:
     h_over_d: float = 1.2
     surface_relaxation: str = "off"
     mixed_relaxation: str = "off"
+    surface_wall_cover: str = "particles"
 
     @property
     def coarse_size(self) -> float:

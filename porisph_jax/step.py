@@ -278,7 +278,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         ksum_ref, moment = lattice_references(vol_f, facts)
         if facts.free_surface:
             geometry = free_surface.surface_geometry(vol_all, pairs)
-            surface = free_surface.detect(vol_all, pairs, eps, facts, geometry)
+            surface = free_surface.detect(vol_all, pairs, eps, facts, geometry, boundary)
         else:
             surface = jnp.zeros((nf,), bool)
         interior = ~surface

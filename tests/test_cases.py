@@ -21,6 +21,7 @@ from porisph_jax.cases.water_clock import (
     front_height,
     water_above,
     water_volume_above,
+    wetting_front,
 )
 from porisph_jax.config import parse_config
 from porisph_jax.scene import build_scene, porous_spacing
@@ -47,6 +48,17 @@ def test_front_height_is_the_median_lowest_particle_and_ignores_a_drip():
     deep = block(0.0, 0.12, 0.15, 0.25)
     assert front_height(np.vstack([x, deep]), D, below=0.4) < 0.255
     assert front_height(block(0.0, 0.2, 0.45, 0.6), D, below=0.4) == np.inf
+
+
+def test_the_wetting_front_of_pores_full_to_the_bottom_is_the_bottom():
+    # the pore water's lowest row stands half its spacing above the material's
+    # bottom (0.2 m) when the pores are full down to it: the front is at the bottom
+    s = porous_spacing(0.4, D, 2)
+    layer = block(0.0, 0.2, 0.2, 0.4, dz=s)
+    assert abs(front_height(layer, D, below=0.4) - (0.2 + s / 2)) < 1e-12
+    assert abs(wetting_front(layer, D, 0.4, s) - 0.2) < 1e-12
+    # wetted half-way down, to 0.3 m: the front is there
+    assert abs(wetting_front(block(0.0, 0.2, 0.3, 0.4, dz=s), D, 0.4, s) - 0.3) < 1e-12
 
 
 def test_water_above_and_crossing():

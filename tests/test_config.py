@@ -173,6 +173,11 @@ MALFORMED = [
     (_with("numerics.cg_rtol", 0), "numerics.cg_rtol", ["in (0, 1)"]),
     (_with("numerics.cg_maxiter", 10.5), "numerics.cg_maxiter", ["an integer >= 1", "float"]),
     (_with("numerics.chunk", 0), "numerics.chunk", ["an integer >= 1"]),
+    (
+        _with("numerics.surface_wall_cover", "walls"),
+        "numerics.surface_wall_cover",
+        ["'particles'", "'behind'"],
+    ),
     (_with("physics.nu", -1e-6), "physics.nu", ["a number >= 0", "[m^2/s]"]),
     (_with("physics.turbulence", 1), "physics.turbulence", ["true or false"]),
     (_with("scene.dt", float("nan")), "scene.dt", ["not finite", "[s]"]),

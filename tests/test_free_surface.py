@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from porisph_jax import config, free_surface, neighbors, operators
+from porisph_jax import config, free_surface, neighbors, operators, step
 from porisph_jax.scene import build_scene
 
 D = 0.01
@@ -129,3 +129,63 @@ def test_outward_normal_points_up_at_the_top_and_out_at_the_sides():
         normal[left], np.broadcast_to([-1.0, 0.0], normal[left].shape), atol=1e-10
     )
     np.testing.assert_allclose(np.linalg.norm(normal[surface], axis=1), 1.0, rtol=1e-12)
+
+
+def _scene_flags(raw):
+    """(surface flags, fluid positions) of a scene's initial state with its own medium
+    and wall data, as the step computes them (numpy)."""
+    scene = build_scene(config.parse_config(raw))
+    facts, x, boundary = scene.facts, scene.particles.x, scene.boundary
+    nbrs = neighbors.neighbor_fn(facts).allocate(neighbors.union_positions(x, boundary, facts))
+    pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
+    medium = step.scene_medium(x, boundary, scene.params, facts)
+    _, vol_all = step.volumes(scene.particles.mass, medium.eps, scene.params.rho, facts)
+    flags = free_surface.detect(vol_all, pairs, medium.eps, facts, None, boundary)
+    return np.asarray(flags), np.asarray(x[: facts.n_fluid])
+
+
+def _pore_water(cover, fluid_lo):
+    """Water in the pores of a material (eps0 = 0.4, hk = 1.4 d as ``water_clock``)
+    filling a tank 0.2 x 0.3 m, the water from ``fluid_lo`` to the top."""
+    return {
+        "scene": {"name": "pores", "dim": 2, "dx": D},
+        "numerics": {"h_over_d": 1.4, "surface_wall_cover": cover},
+        "fluid": [{"shape": "box", "min": [0.0, fluid_lo], "max": [0.2, 0.3]}],
+        "porous": [
+            {"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.3], "eps0": 0.4, "d50": 0.01}
+        ],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.3]}],
+    }
+
+
+def test_a_wall_covers_a_wetting_front_beside_it_only_with_the_thesis_rule():
+    # pore water hanging above dry pores (a wetting front at z = 0.15 m): its lowest row
+    # faces the void below and is all free surface with "behind"; with every wall
+    # particle covering (the thesis) the two particles beside the side walls are
+    # covered by the wall below them (the water clock's wall columns then lead)
+    for cover in ("particles", "behind"):
+        flags, x = _scene_flags(_pore_water(cover, 0.15))
+        lowest, top = np.isclose(x[:, 1], x[:, 1].min()), np.isclose(x[:, 1], x[:, 1].max())
+        assert lowest.sum() == 13 and flags[top].all() and not flags[~lowest & ~top].any()
+        beside = lowest & ((x[:, 0] < 0.01) | (x[:, 0] > 0.19))
+        assert beside.sum() == 2 and flags[lowest & ~beside].all()
+        assert np.all(flags[beside] == (cover == "behind"))
+
+
+def _open_water(case):
+    fluid_hi, tank_hi = CASES_2D[case]
+    return {
+        "scene": {"name": "surface", "dim": 2, "dx": D},
+        "numerics": {"surface_wall_cover": "behind"},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": list(fluid_hi)}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": list(tank_hi)}],
+    }
+
+
+@pytest.mark.parametrize("case", ["pores-on-the-floor", *sorted(CASES_2D)])
+def test_with_behind_a_floor_and_the_side_walls_still_cover(case):
+    # pore water on the floor, open water in a tank level with it or above it: exactly
+    # the top layer is free surface, as with the thesis' rule
+    raw = _pore_water("behind", 0.0) if case == "pores-on-the-floor" else _open_water(case)
+    flags, x = _scene_flags(raw)
+    assert np.array_equal(flags, top_layer(x))

@@ -3,7 +3,11 @@
 Per variant eps0 (``[validation] variants``, each with its smoothing length
 ``numerics.h_over_d``), from frames every ``output_every``:
 - the wetting front: the median over columns of width d (that hold fluid inside or
-  below the layer) of the lowest fluid particle's height; it ``arrives`` at the first
+  below the layer) of the lowest fluid particle's height, less half the pore water's
+  spacing s = d / eps0^(1/D) (:func:`wetting_front`: a particle stands for a cell, so
+  the water's edge lies half a spacing below the lowest particle, as
+  ``hydrostatic.surface_height`` puts the surface d/2 above the highest and
+  :func:`water_volume_above` counts the cells' shares); it ``arrives`` at the first
   frame where it is at or below the bottom of the material, linearly interpolated
   between the two frames around that moment;
 - ``arrival_error``: |t_arrival - t_thesis| / t_thesis against the thesis' 3-D result;
@@ -15,6 +19,11 @@ Per variant eps0 (``[validation] variants``, each with its smoothing length
   it was seen to move by 3-5 mm from one 5 ms frame to the next around the arrival
   (the tolerance is 5 mm; docs/kernel_width.md);
 - ``volume_drift``: |V_end - V_0| / V_0 of the water volume sum(m / rho_w) over the run.
+Also reported, not judged: ``arrival_time_centres`` and ``water_left_centres``, the same
+with the front at the lowest particles' centres (the judged measure until session 31,
+which read the water left 7.3 mm short at eps0 = 0.4, d = 10 mm: by the time the
+median centre reaches the bottom, half the front's cells have passed it;
+docs/kernel_width.md).
 The drip of single particles ahead of the front is what the median over columns
 ignores (one column's lowest particle is one particle; the median needs half the
 columns wetted).
@@ -27,7 +36,7 @@ import numpy as np
 from porisph_jax import job
 from porisph_jax.cases import record, simulate_case
 from porisph_jax.cases.hydrostatic import column_extremes, surface_height
-from porisph_jax.scene import build_scene
+from porisph_jax.scene import build_scene, porous_spacing
 
 
 def front_height(x: np.ndarray, dx: float, below: float) -> float:
@@ -40,6 +49,13 @@ def front_height(x: np.ndarray, dx: float, below: float) -> float:
     width = int(np.ceil((x[:, 0].max() - x[:, 0].min()) / dx))
     low = np.concatenate([low, np.full(max(width - len(low), 0), below)])
     return float(np.median(low))
+
+
+def wetting_front(x: np.ndarray, dx: float, below: float, spacing: float) -> float:
+    """The wetting front's height [m]: :func:`front_height` less half the spacing of
+    the water in the pores (``spacing`` = d / eps0^(1/D)), where the lowest particles'
+    cells end."""
+    return front_height(x, dx, below) - 0.5 * spacing
 
 
 def water_above(x: np.ndarray, dx: float, top: float) -> float:
@@ -77,21 +93,27 @@ def run_variant(cfg, t_ref: float, progress: bool):
     eps0 = cfg.porous[0].eps0
     tank = next(w for w in cfg.wall if w.shape == "tank")
     width = float(np.prod(np.subtract(tank.max, tank.min)[:-1]))
-    t, front, left, surface = [], [], [], []
+    spacing = porous_spacing(eps0, d, cfg.scene.dim)
+    t, fronts, centres, left, surface = [], [], [], [], []
 
     def probe(particles, stats):
         x = np.asarray(particles.x[:nf])
         water = np.asarray(particles.mass[:nf]) / cfg.physics.rho
         t.append(float(particles.t))
-        front.append(front_height(x, d, top))
+        fronts.append(wetting_front(x, d, top, spacing))
+        centres.append(front_height(x, d, top))
         left.append(water_volume_above(x[:, -1], water, d, top, width))
         surface.append(water_above(x, d, top))
 
     result = simulate_case(cfg, scene, probe, progress)
-    t, front, left, surface = map(np.asarray, (t, front, left, surface))
-    t_arr = crossing(t, front, bottom)
-    h_arr = float(np.interp(t_arr, t, left)) if np.isfinite(t_arr) else float("nan")
-    h_surface = float(np.interp(t_arr, t, surface)) if np.isfinite(t_arr) else float("nan")
+    t, fronts, centres, left, surface = map(np.asarray, (t, fronts, centres, left, surface))
+
+    def at(t_cross, series):
+        return float(np.interp(t_cross, t, series)) if np.isfinite(t_cross) else float("nan")
+
+    t_arr = crossing(t, fronts, bottom)
+    t_centres = crossing(t, centres, bottom)
+    h_arr, h_surface = at(t_arr, left), at(t_arr, surface)
     h_ref = float(val["water_depth"]) * (1.0 - eps0)
     volume = result.stats["volume"]
     metrics = {
@@ -101,6 +123,8 @@ def run_variant(cfg, t_ref: float, progress: bool):
         "water_left": h_arr,
         "water_left_reference": h_ref,
         "water_left_error": abs(h_arr - h_ref) if np.isfinite(h_arr) else float("inf"),
+        "arrival_time_centres": t_centres,
+        "water_left_centres": at(t_centres, left),
         "water_left_surface": h_surface,
         "water_left_surface_error": abs(h_surface - h_ref),
         "volume_drift": float(abs(volume[-1] - volume[0]) / volume[0]),
