@@ -56,9 +56,10 @@ def test_the_wetting_front_of_pores_full_to_the_bottom_is_the_bottom():
     s = porous_spacing(0.4, D, 2)
     layer = block(0.0, 0.2, 0.2, 0.4, dz=s)
     assert abs(front_height(layer, D, below=0.4) - (0.2 + s / 2)) < 1e-12
-    assert abs(wetting_front(layer, D, 0.4, s) - 0.2) < 1e-12
+    assert abs(wetting_front(front_height(layer, D, below=0.4), s) - 0.2) < 1e-12
     # wetted half-way down, to 0.3 m: the front is there
-    assert abs(wetting_front(block(0.0, 0.2, 0.3, 0.4, dz=s), D, 0.4, s) - 0.3) < 1e-12
+    half = block(0.0, 0.2, 0.3, 0.4, dz=s)
+    assert abs(wetting_front(front_height(half, D, below=0.4), s) - 0.3) < 1e-12
 
 
 def test_water_above_and_crossing():

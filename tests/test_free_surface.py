@@ -8,7 +8,6 @@ free-standing block (no walls at all) has exactly its outer ring, corners includ
 import functools
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -29,14 +28,16 @@ def _build(dim, fluid_hi, tank_hi=None):
 
 
 @functools.partial(jax.jit, static_argnums=2)
-def _detect(x, nbrs, facts, mass):
-    pairs = neighbors.fluid_pairs(x, nbrs, facts)
-    vol = mass / 1000.0  # V = m / rho (eps = 1 everywhere)
-    eps = jnp.ones((facts.n_fluid,), x.dtype)
+def _detect(x, nbrs, facts, mass, boundary, params):
+    """The flags, lambda and normals as the step computes them: the scene's own medium
+    (eps = 1 without porous media) and wall data."""
+    pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
+    medium = step.scene_medium(x, boundary, params, facts)
+    _, vol = step.volumes(mass, medium.eps, params.rho, facts)
     lmat = operators.correction_matrix(vol, pairs)
     lam = free_surface.smallest_eigenvalue(lmat)
     normal = free_surface.outward_normal(lmat, vol, pairs, lam)
-    return free_surface.detect(vol, pairs, eps, facts), lam, normal
+    return free_surface.detect(vol, pairs, medium.eps, facts, None, boundary), lam, normal
 
 
 @functools.cache
@@ -53,7 +54,9 @@ def detect(scene):
         neighbors.union_positions(x, scene.boundary, facts)
     )
     assert not bool(neighbors.overflowed(nbrs))
-    surface, lam, normal = _detect(x, nbrs, facts, scene.particles.mass)
+    surface, lam, normal = _detect(
+        x, nbrs, facts, scene.particles.mass, scene.boundary, scene.params
+    )
     return (
         np.asarray(surface),
         np.asarray(lam),
@@ -132,16 +135,9 @@ def test_outward_normal_points_up_at_the_top_and_out_at_the_sides():
 
 
 def _scene_flags(raw):
-    """(surface flags, fluid positions) of a scene's initial state with its own medium
-    and wall data, as the step computes them (numpy)."""
-    scene = build_scene(config.parse_config(raw))
-    facts, x, boundary = scene.facts, scene.particles.x, scene.boundary
-    nbrs = neighbors.neighbor_fn(facts).allocate(neighbors.union_positions(x, boundary, facts))
-    pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
-    medium = step.scene_medium(x, boundary, scene.params, facts)
-    _, vol_all = step.volumes(scene.particles.mass, medium.eps, scene.params.rho, facts)
-    flags = free_surface.detect(vol_all, pairs, medium.eps, facts, None, boundary)
-    return np.asarray(flags), np.asarray(x[: facts.n_fluid])
+    """(surface flags, fluid positions) of a scene's initial state (numpy)."""
+    flags, _, x, _ = detect(build_scene(config.parse_config(raw)))
+    return flags, x
 
 
 def _pore_water(cover, fluid_lo):

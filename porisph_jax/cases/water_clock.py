@@ -51,11 +51,11 @@ def front_height(x: np.ndarray, dx: float, below: float) -> float:
     return float(np.median(low))
 
 
-def wetting_front(x: np.ndarray, dx: float, below: float, spacing: float) -> float:
-    """The wetting front's height [m]: :func:`front_height` less half the spacing of
-    the water in the pores (``spacing`` = d / eps0^(1/D)), where the lowest particles'
-    cells end."""
-    return front_height(x, dx, below) - 0.5 * spacing
+def wetting_front(lowest, spacing: float):
+    """The wetting front's height [m] from the lowest particles' (:func:`front_height`,
+    a float or one per frame): half the spacing of the water in the pores (``spacing``
+    = d / eps0^(1/D)) lower, where their cells end."""
+    return lowest - 0.5 * spacing
 
 
 def water_above(x: np.ndarray, dx: float, top: float) -> float:
@@ -94,24 +94,23 @@ def run_variant(cfg, t_ref: float, progress: bool):
     tank = next(w for w in cfg.wall if w.shape == "tank")
     width = float(np.prod(np.subtract(tank.max, tank.min)[:-1]))
     spacing = porous_spacing(eps0, d, cfg.scene.dim)
-    t, fronts, centres, left, surface = [], [], [], [], []
+    t, centres, left, surface = [], [], [], []
 
     def probe(particles, stats):
         x = np.asarray(particles.x[:nf])
         water = np.asarray(particles.mass[:nf]) / cfg.physics.rho
         t.append(float(particles.t))
-        fronts.append(wetting_front(x, d, top, spacing))
         centres.append(front_height(x, d, top))
         left.append(water_volume_above(x[:, -1], water, d, top, width))
         surface.append(water_above(x, d, top))
 
     result = simulate_case(cfg, scene, probe, progress)
-    t, fronts, centres, left, surface = map(np.asarray, (t, fronts, centres, left, surface))
+    t, centres, left, surface = map(np.asarray, (t, centres, left, surface))
 
     def at(t_cross, series):
         return float(np.interp(t_cross, t, series)) if np.isfinite(t_cross) else float("nan")
 
-    t_arr = crossing(t, fronts, bottom)
+    t_arr = crossing(t, wetting_front(centres, spacing), bottom)
     t_centres = crossing(t, centres, bottom)
     h_arr, h_surface = at(t_arr, left), at(t_arr, surface)
     h_ref = float(val["water_depth"]) * (1.0 - eps0)
