@@ -1,9 +1,13 @@
-"""Validation table from result records (``porisph table``): never typed by hand.
+"""Validation tables from result records (``porisph table``): never typed by hand.
 
 Reads every ``*.json`` record that ``porisph validate --json`` wrote into a results
-folder and renders one Markdown table (case, d, particles, metrics with thresholds,
-verdict, wall and compile time), written to ``docs/validation.md`` and spliced into
-the README between the ``<!-- validation-table -->`` markers.
+folder and renders
+- the summary, one line per case (:func:`summary`: reference, the judged metric nearest
+  its bound, the bound, the judged d, the result, the run time), spliced into the README
+  between the ``<!-- validation-table -->`` markers and heading ``docs/validation.md``;
+- the full table, one line per record (case, d, particles, every metric with its
+  threshold, verdict, wall and compile time), and float32 against float64, in
+  ``docs/validation.md``.
 """
 
 from __future__ import annotations
@@ -72,6 +76,78 @@ def table(records: list[dict]) -> str:
     return markdown(COLUMNS, rows)
 
 
+# what each case is compared with
+REFERENCES = {
+    "caisson": "steady Darcy-Forchheimer solver on the same section (seepage)",
+    "caisson_case1": "steady Darcy-Forchheimer solver on the same section (seepage)",
+    "dam_break": "Koshizuka & Oka (1996) surge front",
+    "forchheimer_column": "Forchheimer ODE of a falling column",
+    "hydrostatic": "hydrostatic pressure",
+    "hydrostatic_3d": "hydrostatic pressure (3D)",
+    "liu1999": "Liu et al. (1999) measured surface profiles",
+    "porous_block_at_rest": "hydrostatic head through a porous block",
+    "porous_column": "hydrostatic head after draining into a porous layer",
+    "robustness": "stiff and extreme variants complete, conserve volume",
+    "sheet_pile_column": "hydrostatic head beside a sheet pile in a porous layer",
+    "thin_wall_3d": "volume conservation on each side of a thin wall (3D)",
+    "thin_wall_gap": "one common level through a gap under a thin wall",
+    "thin_wall_partition": "volume conservation and hydrostatics beside a thin wall",
+    "water_clock": "thesis arrival times, volume left above a porous layer",
+}
+
+SUMMARY_COLUMNS = ["case", "reference", "metric (nearest its bound)", "value", "bound"]
+SUMMARY_COLUMNS += ["judged d [m]", "result", "run time [s]"]
+
+
+def judged_dx(case: str) -> float | None:
+    """The d a case is judged at: its ``[validation]`` judged_dx or target_dx, else its
+    config's scene.dx; None for a record of no bundled case."""
+    from porisph_jax import cases
+
+    if case not in cases.CASES:
+        return None
+    cfg = cases.load_case(case)
+    v = cfg.validation
+    return float(v.get("judged_dx", v.get("target_dx", cfg.scene.dx)))
+
+
+def _nearest_bound(record: dict) -> tuple[str, float, float] | None:
+    """The judged metric with the largest value / bound: (name, value, bound)."""
+    judged = [
+        (k, record["metrics"][k], record["thresholds"][k])
+        for k in record.get("checks", {})
+        if isinstance(record["metrics"].get(k), (int, float)) and k in record["thresholds"]
+    ]
+    if not judged:
+        return None
+
+    def load(item):
+        _, value, bound = item
+        return abs(value) / bound if bound else (0.0 if value == 0 else float("inf"))
+
+    return max(judged, key=load)
+
+
+def summary(records: list[dict], judged=judged_dx) -> str:
+    """One line per case: its float64 record at the judged d (``judged(case)``), the
+    judged metric nearest its bound, the result and the run time (wall + compile)."""
+    rows = []
+    for case in sorted({r["case"] for r in records}):
+        d = judged(case)
+        mine = [r for r in records if r["case"] == case and r.get("dtype", "float64") == "float64"]
+        at = [r for r in mine if d is not None and abs(r["dx"] - d) <= 1e-9 * d]
+        if not at:
+            continue
+        r = at[0]
+        near = _nearest_bound(r)
+        name, value, bound = near if near else ("", "", "")
+        rows.append(
+            [case, REFERENCES.get(case, ""), name, _fmt(value), _fmt(bound), r["dx"]]
+            + [verdict(r["passed"]), f"{r['wall_s'] + r['compile_s']:.0f}"]
+        )
+    return markdown(SUMMARY_COLUMNS, rows)
+
+
 PRECISION_COLUMNS = ["case", "d [m]", "check", "float64", "float32", "difference"]
 PRECISION_COLUMNS += ["verdict float64 / float32"]
 
@@ -113,23 +189,27 @@ def write(
     docs: str | Path = "docs/validation.md",
     readme: str | Path | None = "README.md",
 ) -> str:
-    """Render the table into ``docs`` and the README's marked section; returns it."""
+    """Render the tables into ``docs`` and the summary into the README's marked section;
+    returns the summary."""
     recs = load_records(folder)
-    text = table(recs)
+    short = summary(recs)
     machine = ""
     if recs and "machine" in recs[0].get("solver", {}):
         machine = str(recs[0]["solver"]["machine"])
     Path(docs).parent.mkdir(parents=True, exist_ok=True)
     io.atomic_write_text(
         docs,
-        f"# Validation results\n\nGenerated by `porisph table` from `{folder}`.\n\n{text}{machine}"
+        f"# Validation results\n\nGenerated by `porisph table` from `{folder}`.\n\n"
+        "## Summary\n\nOne line per case at the d it is judged at (float64): the judged "
+        "metric nearest its bound; run time = wall + compile.\n\n"
+        f"{short}\n## Every record\n\n{table(recs)}{machine}"
         "\n\n## float32 against float64\n\nThe cases recorded in both float types (same d, "
         "same machine; float32 runs CG to 1e-5, float64 to the case's tolerance):\n\n"
         f"{precision_table(recs)}",
     )
     if readme:
-        splice(readme, text, BEGIN, END)
-    return text
+        splice(readme, short, BEGIN, END)
+    return short
 
 
 def splice(readme: str | Path, text: str, begin: str = BEGIN, end: str = END) -> bool:

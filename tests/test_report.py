@@ -34,3 +34,20 @@ def test_precision_table_pairs_the_float_types_and_marks_a_differing_verdict():
     assert "| a | 0.01 | err | 0.004 | 0.006 | 0.002 | pass / FAIL **differs** |" in text
     assert "| a | 0.01 | **case verdict** |  |  |  | pass / FAIL **differs** |" in text
     assert "| b |" not in text
+
+
+def test_summary_is_one_line_per_case_at_its_judged_d_with_the_metric_nearest_its_bound():
+    fine = _record("a", "float64", 0.004, 0.005, True)
+    fine["metrics"]["far"], fine["thresholds"]["far"], fine["checks"]["far"] = 0.1, 1.0, True
+    coarse = dict(_record("a", "float64", 0.009, 0.005, False), dx=0.02)
+    single = _record("a", "float32", 0.003, 0.005, True)  # float32: not the summary's line
+    text = report.summary([coarse, fine, single], judged=lambda case: 0.01)
+    rows = [line for line in text.splitlines() if line.startswith("| a |")]
+    assert rows == ["| a |  | err | 0.004 | 0.005 | 0.01 | pass | 3 |"]
+
+
+def test_summary_takes_the_judged_d_from_the_case_config():
+    assert report.judged_dx("caisson") == 0.01  # [validation] judged_dx, not scene.dx
+    assert report.judged_dx("liu1999") == 0.005  # [validation] target_dx
+    assert report.judged_dx("hydrostatic") == 0.01  # scene.dx
+    assert report.judged_dx("not_a_case") is None
