@@ -120,6 +120,29 @@ def du_plessis(eps):
     return jnp.where(ok, alpha, 0.0), jnp.where(ok, beta, 0.0)
 
 
+def from_darcy_forchheimer(d: float, f: float, eps0: float, d50: float) -> tuple[float, float]:
+    """The constant alpha, beta [-] of a material (``[[porous]]`` alpha, beta) that give
+    OpenFOAM's Darcy-Forchheimer coefficients d [1/m^2] and f [1/m].
+
+    OpenFOAM's source S = -(mu d + rho |U| f / 2) U acts on the superficial velocity
+    U = UD; per unit mass it is the drag nu d UD + (f / 2) |UD| UD, and §1's is
+    a UD + b |UD| UD. So a = nu d and b = f / 2, that is
+
+        alpha = d eps0^3 D50^2 / (1 - eps0)^2,   beta = f eps0^3 D50 / (2 (1 - eps0)),
+
+    the same steady pressure drop for the same discharge, whatever nu (eps0 < 1).
+    """
+    solid = 1.0 - eps0
+    return d * eps0**3 * d50**2 / solid**2, f * eps0**3 * d50 / (2.0 * solid)
+
+
+def to_darcy_forchheimer(alpha: float, beta: float, eps0: float, d50: float):
+    """OpenFOAM's d [1/m^2], f [1/m] of a material with resistance coefficients alpha,
+    beta (the inverse of :func:`from_darcy_forchheimer`)."""
+    solid = 1.0 - eps0
+    return alpha * solid**2 / (eps0**3 * d50**2), 2.0 * beta * solid / (eps0**3 * d50)
+
+
 def coefficients(eps, sums, params: Params) -> Medium:
     """Cr, a and b of §1 from the porosity and the marker sums of :func:`marker_sums`."""
     total = sums[:, 0]

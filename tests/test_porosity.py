@@ -227,3 +227,28 @@ def test_stiff_periodic_column_runs_stable_at_the_darcy_limit():
     u = -np.asarray(result.particles.u[: scene.facts.n_fluid, 1])
     _, a, _ = reference_coefficients(0.35, 1e-4, 1e-6, 0.34)
     np.testing.assert_allclose(u, 9.81 / a, rtol=1e-2)
+
+
+def test_darcy_forchheimer_coefficients_give_openfoams_drag():
+    """alpha, beta from OpenFOAM's d, f reproduce its source -(nu d + |U| f / 2) U."""
+    params = _scene([_MAT]).params
+    nu = float(params.nu)
+    for eps0, d50, d, f in ((0.4, 0.01, 2.0e6, 800.0), (0.498, 0.0031, 3.5e7, 4.0e3)):
+        alpha, beta = porosity.from_darcy_forchheimer(d, f, eps0, d50)
+        sums = jnp.array([[1.0, d50, alpha, 0.0, beta, 0.0]])  # constants, no closure
+        m = porosity.coefficients(jnp.array([eps0]), sums, params)
+        for u in (1e-4, 0.01, 0.3):
+            ours = float(m.a[0]) * u + float(m.b[0]) * u * u
+            openfoam = (nu * d + u * f / 2.0) * u
+            assert ours == pytest.approx(openfoam, rel=1e-12)
+        back = porosity.to_darcy_forchheimer(alpha, beta, eps0, d50)
+        np.testing.assert_allclose(back, (d, f), rtol=1e-12)
+
+
+def test_ergun_in_openfoam_form_is_alpha_150_beta_1_75():
+    """Ergun's law, dp/L = 150 mu (1-e)^2 U / (e^3 D^2) + 1.75 rho (1-e) U^2 / (e^3 D),
+    written as OpenFOAM's d = 150 (1-e)^2 / (e^3 D^2), f = 3.5 (1-e) / (e^3 D)."""
+    eps0, d50 = 0.45, 0.02
+    d = 150.0 * (1 - eps0) ** 2 / (eps0**3 * d50**2)
+    f = 3.5 * (1 - eps0) / (eps0**3 * d50)
+    assert porosity.from_darcy_forchheimer(d, f, eps0, d50) == pytest.approx((150.0, 1.75))
