@@ -1,5 +1,5 @@
 """The exit-zone gradient against the water-level difference, Case 1 and Case 2, by the
-steady Darcy-Forchheimer solver and by SPH (issue 6's caisson sweep).
+steady Darcy-Forchheimer solver and by SPH (the caisson sweep).
 
 The harbour level stays at 0.465 m; the sea level is 0.465 + dH for dH = 50 ... 150 mm
 (the configs' 0.565 m is dH = 100 mm; a harbour level below the crest, 0.43 m, would

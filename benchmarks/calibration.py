@@ -1,4 +1,4 @@
-"""Measurements of issue 6 (differentiable calibration, batched sweeps).
+"""Measurements of the differentiable calibration and the batched sweeps.
 
     python benchmarks/calibration.py SECTION [SECTION ...] [--out FILE]
 

@@ -6,7 +6,7 @@
 ``porisph_jax.small_linalg`` computes the per-row determinants, solves and smallest
 eigenvalues of the correction matrices L_i in closed form. For each case:d:dtype, one
 chunk is compiled with them and once with ``jnp.linalg``'s ``det``, ``solve`` and
-``eigvalsh`` swapped in (LAPACK's batched routines, as the solver called before), both
+``eigvalsh`` swapped in (LAPACK's batched routines), both
 with ``xla_options``' compiler options, and timed alternately (``ab_chunk``). The end
 differences show that the two agree to round-off.
 """

@@ -1,4 +1,4 @@
-"""Issue 6, acceptance 3: alpha and beta of the Liu et al. (1999) crushed rock fitted to
+"""Alpha and beta of the Liu et al. (1999) crushed rock fitted to
 the measured free surface, and checked on held-out times.
 
     python benchmarks/liu1999_calibration.py [--dx 0.015] [--max-iter 5] [--fd-step 0.1]

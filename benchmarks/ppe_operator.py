@@ -1,5 +1,5 @@
-"""The matrix-free PPE operator against a compiled CSR product of the same matrix (issue 7,
-performance target 1: one application at most 2x the CSR time, 20,000 particles, 2D).
+"""The matrix-free PPE operator against a compiled CSR product of the same matrix
+(performance target: one application at most 2x the CSR time, 20,000 particles, 2D).
 
     python benchmarks/ppe_operator.py [--dx 0.005] [--dtype float32] [--repeats 7]
         [--inner 100] [--json benchmarks/results/ppe_operator_2d.json]

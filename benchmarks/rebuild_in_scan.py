@@ -1,4 +1,4 @@
-"""The cost of a neighbour-list rebuild inside the step's scan (issue 7, target 2).
+"""The cost of a neighbour-list rebuild inside the step's scan (docs/performance.md).
 
     python benchmarks/rebuild_in_scan.py [CASE] [--dx D] [--dtype float32] [--steps 20]
         [--repeats 5] [--json FILE]

@@ -1,4 +1,4 @@
-"""Scaling with particle count (issue 7): one step, one CG iteration, CG iterations per step.
+"""Scaling with particle count: one step, one CG iteration, CG iterations per step.
 
     python benchmarks/scaling.py [--dx 0.01 0.00707 0.005 0.00354 0.0025] [--dtype float32]
         [--steps 10] [--repeats 3] [--coarse-cell N] [--json benchmarks/results/scaling_2d.json]
@@ -13,7 +13,7 @@ particles at the defaults; dt scaled with d). At each size, after a warm-up chun
   ``cg_maxiter = k``): the per-particle work without the growth of the iteration count;
 - ``cg_iter_ms``: one CG iteration, (step_ms - step_fixed_cg_ms) / (cg_iters - k). (Two
   fixed counts k1 < k2 do not work in float32: with rtol = 0, CG runs into round-off,
-  breaks down to NaN and stops early, so t(k2) was not above t(k1).)
+  breaks down to NaN and stops early, so t(k2) need not exceed t(k1).)
 - ``cg_iters``: median CG iterations per step of the timed chunks.
 
 ``--coarse-cell N`` runs with ``numerics.coarse_cell = N`` (the two-level CG

@@ -1,4 +1,4 @@
-"""Grid convergence of the steady seepage solver on the caisson section of issue 5.
+"""Grid convergence of the steady seepage solver on the caisson's reference section.
 
     python benchmarks/seepage_convergence.py [--h 0.02 0.01 0.005 0.0025] [--repeats 3]
 

@@ -1,4 +1,4 @@
-"""Step time and neighbour-rebuild time of a scene (issue 7, target 2).
+"""Step time and neighbour-rebuild time of a scene (docs/performance.md).
 
     python benchmarks/step_and_rebuild.py [CONFIG] [--dx D] [--repeats 3] [--json FILE]
 

@@ -1,5 +1,5 @@
 """Cost of the thin-wall visibility test: step time of the same scene with and without
-the thin wall (METHOD.md §8, thin-wall issue).
+the thin wall (docs/method.md §8).
 
     python benchmarks/thin_wall_cost.py [--dx 0.02] [--repeats 5]
 

@@ -1,4 +1,4 @@
-"""The piping assessment of a run (issue 5, METHOD.md §9): SPH against the steady solver.
+"""The piping assessment of a run (METHOD.md §9): SPH against the steady solver.
 
 For a scene with a ``[piping]`` table, after the run (``job.run_config``):
 

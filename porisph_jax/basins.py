@@ -1,4 +1,4 @@
-"""Level-controlled basins (issue 5): still-water levels held with a fixed particle count.
+"""Level-controlled basins: still-water levels held with a fixed particle count.
 
 A ``[[basin]]`` is an open-water strip ``x_min <= x < x_max`` of a 2D channel, full
 depth (no porous material, no solid in it), with a still-water level. Seepage through a

@@ -1,4 +1,4 @@
-"""Benchmarks: error against run time (``porisph bench``, issue 7).
+"""Benchmarks: error against run time (``porisph bench``).
 
     porisph bench [CASES...] [--dx D [D ...]] [--dtype float32|float64] [--repeats R]
                   [--t-end T] [--results FILE] [--docs DIR] [--readme FILE] [--render]

@@ -10,7 +10,7 @@ to x, they are among ``k0 + o`` for the offsets o of the static stencil
     sum_p W(x - x_p) a_p     over the markers p within 2 hk of x
 
 is the same sum as over the pairs of a neighbour list, so the markers need not be in
-the neighbour search (they were 60 % of its points in the caisson, and most of its
+the neighbour search (they would be 60 % of its points in the caisson, and most of its
 cell capacity). In a periodic scene the lattice must tile the box (s divides it).
 
 Everything here is traced in porous scenes only (``SceneFacts.porous``).

@@ -153,7 +153,7 @@ PRECISION_COLUMNS += ["verdict float64 / float32"]
 
 
 def precision_table(records: list[dict]) -> str:
-    """float32 against float64 (robustness issue, point 5): per case and d run in both,
+    """float32 against float64: per case and d run in both,
     each thresholded metric's value in both, their difference and the two verdicts
     ("not judged" where the case does not judge it), then the case's verdict; a row
     whose verdicts differ is marked **differs**."""

@@ -1,4 +1,4 @@
-"""Steady Darcy-Forchheimer seepage through a porous mound on a grid (issue 5).
+"""Steady Darcy-Forchheimer seepage through a porous mound on a grid.
 
 [beyond the thesis] The independent oracle for the SPH steady state, and an answer in
 seconds. 2D (x, z; z up). In the porous material the steady momentum balance of
@@ -29,7 +29,7 @@ below the floor or crossed by a sheet pile carry nothing. The linear solve is Ja
 preconditioned CG (``ppe.pcg``, the algorithm of ``jax.scipy.sparse.linalg.cg`` that
 also returns its iterations and residual) on a matrix-free operator, in float64.
 
-Example, the reference section of issue 5 (Case 1, no sheet piles):
+Example, the caisson's reference section (Case 1, no sheet piles):
 
     >>> import jax; jax.config.update("jax_enable_x64", True)
     >>> from porisph_jax import seepage
@@ -645,7 +645,7 @@ def _masked(active: np.ndarray, f) -> np.ndarray:
     return np.where(active if f.ndim == 2 else active[..., None], f, np.nan)
 
 
-# --------------------------------------------------------------------------- issue 5's section
+# --------------------------------------------------------------------------- the caisson's section
 
 CAISSON_DATUM = 0.45  # [m] head datum of the thesis: Piezo = phi - 0.45
 CAISSON_GAUGES = np.array(
@@ -657,7 +657,7 @@ CAISSON_EXIT_ZONE = Box((0.185, 0.40), (0.285, 0.43))  # harbour crest, within 0
 
 
 def caisson_section(sheet_piles: bool = False) -> Section:
-    """The caisson breakwater of issue 5 (x = 0 at the caisson's sea-side face, z up from
+    """The caisson breakwater's reference section (x = 0 at the caisson's sea-side face, z up from
     the floor) [m]: rubble mound eps0 = 0.498, D50 = 3.1 mm, Gs = 2.63, crest z = 0.43
     from x = -0.10 to 0.285, slopes 1:1.5 to the floor; caisson 0 <= x <= 0.185,
     0.43 <= z <= 0.625; water 0.565 (sea, x < 0) and 0.465 (harbour, x > 0.185).

@@ -4,7 +4,7 @@ jaxlib 0.10's CPU compiler hands reductions and elementwise fusions to the YNNPA
 library (``__ynn_fusion`` in the compiled HLO). For the SPH sums over the neighbour
 axis, e.g. the (N, K, D, D) outer products summed over K of the correction matrix
 (``operators.correction_matrix``), those fusions run many times slower than XLA's own
-loops on the 2-core CPU (docs/performance.md, "The CPU compiler's YNN fusions"): a step
+loops on the 2-core CPU (docs/performance.md): a step
 of the 2D dam break, 6,368 particles in float32, takes 114 ms with them and 54 ms
 without (1.7-2.2x over six scenes). So every function the solver compiles passes
 ``xla_cpu_experimental_ynn_fusion_type = ""`` (an explicitly empty list of YNN fusion

@@ -19,8 +19,8 @@ def cfgs():
     return {k: load_config(CONFIGS / f"caisson_case{k}.toml") for k in (1, 2)}
 
 
-def test_configs_hold_the_reference_section_of_the_issue(cfgs):
-    """configs/ and seepage.caisson_section (both typed from the issue) agree."""
+def test_configs_hold_the_reference_section(cfgs):
+    """configs/ and seepage.caisson_section (both typed from the reference section) agree."""
     for k, cfg in cfgs.items():
         got = assessment.section_from_config(cfg)
         ref = seepage.caisson_section(sheet_piles=k == 2)
@@ -32,7 +32,7 @@ def test_configs_hold_the_reference_section_of_the_issue(cfgs):
 
 
 def test_both_cases_run_the_same_numerics(cfgs):
-    """Case 2 / Case 1's exit gradient (acceptance 2) compares the sheet piles, not two
+    """Case 2 / Case 1's exit gradient (the sheet-pile ratio) compares the sheet piles, not two
     numerics: the two configs' [numerics] tables are equal (kernel width included)."""
     assert cfgs[1].numerics == cfgs[2].numerics
 

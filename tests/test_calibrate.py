@@ -1,4 +1,4 @@
-"""Differentiable runs and calibration (issue 6).
+"""Differentiable runs and calibration.
 
 Derivatives are checked against central finite differences (float64, CG tolerance
 1e-12) and against the closed-form terminal Darcy velocity; forward and reverse mode

@@ -1,4 +1,4 @@
-"""Kernel normalisation and gradient, 2D and 3D (issue: core solver, unit tests)."""
+"""Kernel normalisation and gradient, 2D and 3D."""
 
 import jax
 import jax.numpy as jnp

@@ -209,8 +209,8 @@ def test_explicit_drag_blows_up_on_fine_sand_and_the_implicit_one_does_not():
 
 
 def test_stiff_periodic_column_runs_stable_at_the_darcy_limit():
-    # the whole step (PPE, zero-mean singular solve) on the stiff case of validation 1,
-    # small box: a regression to the explicit drag update would blow up here
+    # the whole step (PPE, zero-mean singular solve) on the stiff fine sand of
+    # forchheimer_column, small box: the explicit drag update would blow up here
     from porisph_jax import simulate
 
     box = {"min": [0.0, 0.0], "max": [0.1, 0.1]}

@@ -1,4 +1,4 @@
-"""Steady Darcy-Forchheimer seepage on a grid (``seepage``, issue 5).
+"""Steady Darcy-Forchheimer seepage on a grid (``seepage``).
 
 - A straight porous channel between two heads has a linear head and the uniform
   velocity that solves a U + b U^2 = g dphi / L (analytic), in the Darcy, mixed and

@@ -172,8 +172,8 @@ def test_run_ends_at_t_end_with_a_shorter_last_chunk(scene):
 
 def test_reallocation_grows_the_buffer_until_the_chunk_fits():
     # a falling block that packs against the floor inside one chunk: with no spare
-    # capacity the buffer must grow on each reallocation (it used to be reallocated at
-    # the same size forever)
+    # capacity the buffer must grow on each reallocation (reallocated at the same size
+    # it would overflow forever)
     cfg = config.parse_config(
         {
             "scene": {"name": "pack", "dim": 2, "dx": 0.02, "t_end": 0.05, "dt": 1e-3},

@@ -1,4 +1,4 @@
-"""Batched runs and sweeps (issue 6): a vmap batch equals the same runs one by one."""
+"""Batched runs and sweeps: a vmap batch equals the same runs one by one."""
 
 import csv
 import json

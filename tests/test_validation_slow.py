@@ -1,4 +1,4 @@
-"""The bundled validation cases at their issue resolution (slow tier: `pytest -m slow`).
+"""The bundled validation cases at their judged resolution (slow tier: `pytest -m slow`).
 
 Each compares with an analytic solution or measured data (see the case modules); the
 thresholds are read from the case configs, where their source is written down.
