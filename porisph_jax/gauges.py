@@ -24,7 +24,7 @@
   hydrostatic open water, the seepage gradient in the soil), so a support that
   straddles the surface averages the two: at the caisson's exit zone (Case 1, d = 10
   mm) the two-sided estimate read 0.225 against the steady solver's 0.330 and the
-  one-sided one 0.272, from the same five frames (docs/porous_interfaces.md). Both
+  one-sided one 0.272, from the same five frames (docs/method.md §9). Both
   sides are exact for a linear head (L^-1 renormalises over the pairs kept).
 * :class:`Recorder`: an observer of ``simulate.run`` that records the gauge heads after
   every chunk and averages the marker fields over the steady window ``t >=

@@ -243,7 +243,7 @@ def run_config(
         if stats is None and reopened:
             return  # the frame at the restart step (if any) is on disk already
         t = float(particles.t)
-        if cfg.numerics.adaptive_dt:  # by time: chunks no longer last a fixed time
+        if cfg.numerics.adaptive_dt:  # by time: adaptive chunks do not last a fixed time
             due = stats is None or t >= next_t["t"] - 1e-9 * cfg.scene.output_every
         else:
             due = stats is None or int(particles.step) % per_frame == 0

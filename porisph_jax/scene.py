@@ -24,7 +24,7 @@ end. The rules (see also METHOD.md Notation and §6):
   off the global lattice at d = 20 mm and its harbour face (x = 0.185 m) at d = 10
   mm: both carried wall particles on the face itself (dist 0), which the water
   reached. At d = 20 mm Case 2's exit gradient read 0.112 against the steady
-  solver's 0.062, and 0.065 with these rules (docs/porous_interfaces.md).
+  solver's 0.062, and 0.065 with these rules (docs/method.md §10).
 * Porous materials (METHOD.md §2): markers on the global lattice of spacing
   d / ``numerics.marker_refine`` inside each material (a point shared by two materials
   belongs to the first), except inside or within half a marker spacing of a wall
@@ -52,7 +52,7 @@ end. The rules (see also METHOD.md Notation and §6):
   mound's toe in every axis, the Case 2 caisson's top row lay 12 mm below the base
   and a column 13 mm from the sea-side pile (half a cell is 7 mm). The cell between
   the piles, closed above, never filled those voids, and its heads swung by up to
-  0.18 m (docs/porous_interfaces.md, "The caisson").
+  0.18 m (docs/method.md §10).
 * Thin walls (METHOD.md §8): per [[thin_wall]], points along the wall at the centres
   ``(i + 0.5) / m`` of ``m = round(length / d)`` cells per edge, continued for three
   cells past each end (``-3 <= i < m + 3``), each repeated in three layers at d/2,

@@ -4,7 +4,7 @@ Particle ordering, fixed for a run (all slices below are static):
 
     [0, n_fluid)                         fluid particles (move)
     [n_fluid, n_fluid + n_wall)          wall (ghost) particles, fixed
-    [.. , n_solid)                       thin-wall particles (thin-wall issue), fixed
+    [.. , n_solid)                       thin-wall particles (METHOD.md §8), fixed
     markers (not in ``Particles``)       one virtual marker per wall/thin particle
     porous markers (not in ``Particles``) fixed points filling the porous materials (§2)
 

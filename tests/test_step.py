@@ -217,10 +217,10 @@ def test_porous_terms_only_in_a_porous_scene():
 
 
 def test_the_porous_columns_wetting_front_reaches_the_floor_without_blowing_up():
-    """Regression (issues 3, 8): the porous column from its state at step 1900 (t = 0.95
-    s, ``tests/data``), 11 ms before its wetting front reaches the floor. With the
-    boundary particles' Shepard pressure in the corrector (not the PPE's Neumann values,
-    ``boundary.neumann_pair_pressure``) the arrival's pressure impulse pulled the front
+    """The porous column from its state at step 1900 (t = 0.95 s, ``tests/data``), 11 ms
+    before its wetting front reaches the floor. With the boundary particles' Shepard
+    pressure in the corrector (not the PPE's Neumann values,
+    ``boundary.neumann_pair_pressure``) the arrival's pressure impulse pulls the front
     into the floor: 7 m/s at step 1950, CFL 19 at step 1951."""
     from pathlib import Path
 
@@ -476,7 +476,7 @@ def test_a_still_3d_tank_stays_still_with_the_3d_default_kernel_width():
     water next to the side walls starts moving and speeds up about e-fold every 0.05 s
     (108 mm/s at 0.3 s here, 7.7 % of sqrt(g H)); with the 3-D default
     (``config.H_OVER_D_3D`` = 1.3) it peaks at 11 mm/s and decays. Bound: 2 % of
-    sqrt(g H) (the 2-D issue's bound is 1 % after 1 s; the 3-D one sets none).
+    sqrt(g H) (the 2-D hydrostatic case's bound is 1 % after 1 s).
     """
     raw = {
         "scene": {"name": "still3d", "dim": 3, "dx": D, "dt": 1e-3, "t_end": 0.3},
