@@ -346,11 +346,12 @@ class StepStats(_Replace):
     """What one step did, recorded as values in the scan output (STYLE.md habit 7).
 
     cg_iters: CG iterations; cg_residual: final relative residual |b - A p| / |b|;
-    max_div: max |<div UD^{n+1}>| over interior fluid [1/s]; volume: water volume
-    sum(m / rho_w) (particle volumes times porosity) over the fluid inside the domain
-    box [m^D] (particles that left it are not counted); density_error: mean
-    |sum_j V_j W_ij / s0 - 1| over the rows away from the free surface (compression
-    of the particle distribution); max_speed: max |UD| / eps [m/s];
+    max_div: max |<div UD^{n+1}>| over interior fluid [1/s]; volume: the water volume
+    sum(m / rho_hat) from the SPH density over the fluid inside the domain box [m^D]
+    (``step.water_volume``); density_error, density_error_max: mean and max of
+    |rho_hat / rho_w - 1| = |sum_j V_j W_ij / s0 - 1| over the rows whose support holds
+    no free-surface particle (compression of the particle distribution); max_speed:
+    max |UD| / eps [m/s];
     cfl: max_speed * dt / hk; n_surface: free-surface particles; rebuilt: 1 if the
     neighbour list was rebuilt this step; overflow: neighbour buffer overflowed;
     nonfinite: number of fluid particles with a non-finite x, u or p;
@@ -366,6 +367,7 @@ class StepStats(_Replace):
     max_div: Array
     volume: Array
     density_error: Array
+    density_error_max: Array
     max_speed: Array
     cfl: Array
     n_surface: Array

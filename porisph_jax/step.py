@@ -204,6 +204,17 @@ def surface_moment(lmat, moment):
     return jnp.where(trace > TRACE_MIN, trace, moment)
 
 
+def water_volume(vol_water, density, deep, x_f, facts: SceneFacts):
+    """() sum_i m_i / rho_hat_i [m^D] over the fluid inside the domain box: the water
+    volume from the SPH density rho_hat_i = rho_w sum_j V_j W_ij / s0_i (§3, T3.14) of
+    the rows away from the free surface (``deep``), and m_i / rho_w at the rows whose
+    support the surface cuts (their kernel sum is short of s0 for want of neighbours,
+    not by expansion). A compressed or expanded interior changes it; so does a particle
+    that leaves the box."""
+    v = jnp.where(deep, vol_water / density, vol_water)
+    return jnp.sum(jnp.where(neighbors.inside_box(x_f, facts), v, 0.0))
+
+
 def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
     """Build the step function for a scene.
 
@@ -306,8 +317,10 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             relax = ppe.relaxed_rows(
                 interior, near_surface, ksum, ksum_ref, facts.surface_relaxation
             )
+            deep = interior & ~near_surface
         else:
             relax = jnp.ones((nf,), bool)
+            deep = relax
         interface = facts.porous and facts.pressure_gradient == "interface"
         open_plain = facts.porous and facts.pressure_gradient in ("interface", "interface_shifted")
         if facts.porous and (consistent or open_plain):
@@ -319,6 +332,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
                 ksum_ref = jnp.where(keep, boundary.relax_target, ksum_ref)
                 dropped = mixed & ~keep
             relax = relax & ~dropped
+            deep = deep & ~dropped
         if consistent:  # [beyond the thesis] div (k grad P) with the body-force carry
             kpair = ppe.pair_mobility(eps / cr_p, is_fluid_nbr, pairs)
             src = ppe.consistent_source(
@@ -424,6 +438,7 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
         if facts.thin:  # no fluid particle crosses a thin wall (§8)
             x_new, u_new, held = bc.hold_at_thin_walls(x_f, x_new, u_new, boundary.thin)
 
+        density = ksum / ksum_ref  # rho_hat / rho_w of each row (§3)
         u_new_all = with_walls(u_new)
         div_new = operators.divergence(u_new, u_new_all, vol_all, dpairs)
         speed = operators.safe_norm(u_new) / eps
@@ -436,11 +451,10 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
             cg_iters=iters,
             cg_residual=residual,
             max_div=jnp.max(jnp.where(interior, jnp.abs(div_new), 0.0)),
-            volume=jnp.sum(
-                jnp.where(neighbors.inside_box(x_new, facts), particles.mass[:nf] / rho, 0.0)
-            ),
-            density_error=jnp.sum(jnp.where(relax, jnp.abs(ksum / ksum_ref - 1.0), 0.0))
-            / jnp.maximum(jnp.sum(relax), 1),
+            volume=water_volume(particles.mass[:nf] / rho, density, deep, x_f, facts),
+            density_error=jnp.sum(jnp.where(deep, jnp.abs(density - 1.0), 0.0))
+            / jnp.maximum(jnp.sum(deep), 1),
+            density_error_max=jnp.max(jnp.where(deep, jnp.abs(density - 1.0), 0.0)),
             max_speed=jnp.max(speed),
             cfl=jnp.max(speed) * dt / facts.h,
             n_surface=jnp.sum(surface),

@@ -188,7 +188,7 @@ def test_one_step_stats_are_finite_and_sensible(at_rest):
     assert int(stats.n_surface) == 10  # the top layer of a 10 x 5 block
     assert float(stats.cg_residual) <= float(scene.params.cg_rtol)
     assert 0 < int(stats.cg_iters) < scene.facts.cg_maxiter
-    assert float(stats.volume) == pytest.approx(50 * D**2, rel=1e-12)
+    assert float(stats.volume) == pytest.approx(50 * D**2, rel=1e-3)  # at rest: rho_hat = rho_w
     assert float(stats.cfl) < 1e-3
     assert not bool(stats.rebuilt)
 
@@ -495,3 +495,23 @@ def test_a_still_3d_tank_stays_still_with_the_3d_default_kernel_width():
 
     simulate.run(scene, 0.3, chunk_steps=50, observers=[observer])
     assert len(speeds) == 7 and max(speeds) < 0.02 * np.sqrt(9.81 * 0.2)
+
+
+def test_the_water_volume_sees_a_compressed_interior():
+    # A periodic box of water squeezed to 0.95 d along x: each particle's SPH density is
+    # rho_w sum_j V_j W_ij / s0 = rho_w / 0.95 (to the kernel's sampling error), so the
+    # volume sum m / rho_hat is the box's own area, 0.95 of the nominal sum m / rho_w.
+    # A drift check on it can fail; one on sum m / rho_w can only see particles leave.
+    scene = _scene(walls=False, free_surface=False, periodic=True, turbulence=False)
+    facts = scene.facts
+    nominal = float(jnp.sum(scene.particles.mass[: facts.n_fluid])) / float(scene.params.rho)
+    x = scene.particles.x * jnp.asarray([0.95, 1.0])
+    facts = dataclasses.replace(facts, box=(0.95 * facts.box[0], facts.box[1]))
+    squeezed = scene.particles.set(x=x)
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    _, _, stats = jax.jit(make_step(facts))(squeezed, nbrs, scene.boundary, scene.params)
+    assert float(stats.volume) == pytest.approx(0.95 * nominal, rel=2e-3)
+    assert float(stats.density_error) == pytest.approx(1 / 0.95 - 1, rel=0.05)
+    assert float(stats.density_error_max) >= float(stats.density_error)
