@@ -293,7 +293,7 @@ def test_a_thin_wall_ending_in_a_solid_is_continued_in_it():
     ext = embedded(pile, [caisson], 0.01, 3)
     np.testing.assert_allclose(ext.origin, [0.175, 0.23], atol=1e-15)
     np.testing.assert_allclose(ext.edges[0], [0.0, 0.23], atol=1e-15)  # 3 cells past 0.43
-    # a pair across the pile above the caisson base: seen before, hidden now
+    # a pair across the pile above the caisson base: seen past its end, hidden by its continuation
     p, q = np.array([[0.17, 0.4228]]), np.array([[0.18, 0.445]])
     assert not neighbors.crossings(p, q, _walls(((0.175, 0.23), (0.175, 0.43))), xp=np)[0, 0]
     assert neighbors.crossings(p, q, _walls(((0.175, 0.23), (0.175, 0.46))), xp=np)[0, 0]
