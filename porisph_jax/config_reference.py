@@ -100,6 +100,9 @@ _INTRO = {
     "moving particles between basins between scan chunks.",
     "piping": "2D only: the piping check (heads at gauges, the exit gradient, the safety "
     "factor) averaged over average_from <= t <= t_end; average_from < t_end.",
+    "probe": "Named points whose piezometric head (from z = 0), pressure, Darcy velocity "
+    "and porosity `porisph run` writes at every output frame to probes.csv (docs/guide.md, "
+    "*Outputs*).",
     "validation": "A free-form table kept as a dict: the reference values and bounds a "
     "validation case judges against. Not read by `porisph run`.",
 }
