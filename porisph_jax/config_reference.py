@@ -76,6 +76,7 @@ _DEFAULT_NOTES = {
     ("scene", "name"): "the file's name without .toml",
     ("scene", "dim"): "`2`",
     ("basin", "name"): "its key path, `basin[i]`",
+    ("design", "top"): "the mound's highest vertex",
 }
 
 _INTRO = {
@@ -100,6 +101,9 @@ _INTRO = {
     "moving particles between basins between scan chunks.",
     "piping": "2D only: the piping check (heads at gauges, the exit gradient, the safety "
     "factor) averaged over average_from <= t <= t_end; average_from < t_end.",
+    "design": "The sheet-pile design study (docs/guide_design.md): pile layouts and tip "
+    "heights tried against water-level differences, each judged by the exit zone's safety "
+    "factor. Needs [piping] with an exit zone and one porous polygon (the mound).",
     "probe": "Named points whose piezometric head (from z = 0), pressure, Darcy velocity "
     "and porosity `porisph run` writes at every output frame to probes.csv (docs/guide.md, "
     "*Outputs*).",
@@ -216,10 +220,19 @@ def _escape(text: str) -> str:
     return text.replace("|", "\\|")
 
 
+def _is_list(cls, key: str, spec: C._Key) -> bool:
+    """Whether a key takes a list of values that its _Key checks one by one."""
+    hint = typing.get_type_hints(cls).get(key) if cls else None
+    return typing.get_origin(hint) is tuple and spec.kind not in ("vector", "vertices")
+
+
 def _table(name: str, keys: dict[str, C._Key], defaults: dict, cls) -> list[str]:
     lines = ["| key | allowed | default | definition |", "|---|---|---|---|"]
     for key, spec in keys.items():
-        allowed = _escape(spec.allowed() + _applies(name, key)).replace("'", '"')
+        allowed = spec.allowed() + _applies(name, key)
+        if _is_list(cls, key, spec):
+            allowed = "a list, each " + allowed
+        allowed = _escape(allowed).replace("'", '"')
         lines.append(
             f"| `{key}` | {allowed} | {_default(name, key, defaults, cls)} | "
             f"{_escape(spec.doc)} |"
