@@ -1,8 +1,9 @@
-"""Command line: ``porisph run | validate | table | calibrate | sweep | bench``.
+"""Command line: ``porisph run | validate | cases | table | calibrate | sweep | bench``.
 
     porisph run [CONFIG] [--out DIR] [--dx D] [--t-end T] [--restart CHECKPOINT]
                 [--checkpoint-frames N]
     porisph validate CASE [--dx D] [--json FILE] [--dtype float32|float64]
+    porisph cases [--results DIR]
     porisph table [--results DIR]
     porisph calibrate CONFIG OBS [--fit KEY,KEY] [--method gauss-newton|lbfgs] [--jacobian fd]
                 [--max-iter N] [--dx D] [--json FILE]
@@ -13,7 +14,8 @@
 Errors in the input (config keys, missing files, a checkpoint of another scene or a
 corrupt one) are reported as one clear line and exit code 2, never as a traceback; a run
 that stops (non-finite values, CFL) exits with code 1 after saving its last good state
-in ``OUT/checkpoint.h5``.
+in ``OUT/checkpoint.h5``. ``validate`` exits 0 when the case passes, 1 when it fails
+and 3 when it ran at a d other than the case's judged one (NOT JUDGED).
 """
 
 from __future__ import annotations
@@ -69,16 +71,11 @@ def _run(args) -> int:
 
 
 _VERDICT = {True: "PASSED", False: "FAILED", None: "NOT JUDGED"}
+_EXIT = {True: 0, False: 1, None: 3}  # pass, fail, not judged (bad input: 2)
 
 
 def _validate(args) -> int:
     from porisph_jax import cases, io
-
-    if args.case not in cases.CASES:
-        print(
-            f"porisph: unknown case '{args.case}'; known: {', '.join(cases.CASES)}", file=sys.stderr
-        )
-        return 2
     from porisph_jax.simulate import SimulationError
 
     try:
@@ -90,12 +87,28 @@ def _validate(args) -> int:
     if args.json:
         io.atomic_write_text(args.json, text)
     metrics = ", ".join(f"{k} {v:.4g}" for k, v in res["metrics"].items() if isinstance(v, float))
+    judged = "" if res["passed"] is not None else f", judged at dx {res['judged_dx']:g} only"
     print(
         f"porisph validate {args.case}: {_VERDICT[res['passed']]} "
-        f"(dx {res['dx']}, {res['n_particles']} particles, {res['steps']} steps, "
+        f"(dx {res['dx']}{judged}, {res['n_particles']} particles, {res['steps']} steps, "
         f"wall {res['wall_s']:.1f} s, compile {res['compile_s']:.1f} s): {metrics}"
     )
-    return 1 if res["passed"] is False else 0
+    return _EXIT[res["passed"]]
+
+
+def _cases(args) -> int:
+    from porisph_jax import cases
+
+    seconds = cases.expected_seconds(args.results)
+    rows = [f"{'case':<22} {'judged d [m]':>12} {'dim':>4} {'expected run':>14}"]
+    for name in cases.CASES:
+        cfg = cases.load_case(name)
+        t = seconds.get(name)
+        took = "no record" if t is None else f"{t:.0f} s" if t < 120 else f"{t / 60:.0f} min"
+        rows.append(f"{name:<22} {cases.judged_dx(name):>12g} {cfg.scene.dim:>4} {took:>14}")
+    print("\n".join(rows))
+    print(f"(expected run: wall + compile time of the records in {args.results})")
+    return 0
 
 
 def _table(args) -> int:
@@ -109,7 +122,7 @@ def _calibrate(args) -> int:
     from porisph_jax import calibrate, io, job, simulate
     from porisph_jax.scene import build_scene
 
-    cfg = job.with_resolution(load_config(args.config), args.dx)
+    cfg = job.reachable_cg_rtol(job.with_resolution(load_config(args.config), args.dx))
     obs = calibrate.load_observations(args.obs)
     keys = [k.strip() for k in args.fit.split(",") if k.strip()] if args.fit else None
     job.enable_dtype(cfg)
@@ -194,16 +207,29 @@ def main(argv=None) -> int:
         metavar="N",
         help="a checkpoint every N output frames (0: at the end and on a failure only)",
     )
-    val = sub.add_parser("validate", help="run a bundled validation case")
-    val.add_argument("case", help="case name")
-    val.add_argument("--dx", type=float, help="particle spacing d [m] (dt scales with it)")
+    from porisph_jax import cases
+
+    val = sub.add_parser(
+        "validate",
+        help="run a bundled validation case at its judged d",
+        epilog="cases (judged d and expected run time: porisph cases): " + ", ".join(cases.CASES),
+    )
+    val.add_argument("case", metavar="CASE", choices=list(cases.CASES), help="the case's name")
+    val.add_argument(
+        "--dx",
+        type=float,
+        help="particle spacing d [m] (dt scales with it; default the case's judged d, the "
+        "only one judged: any other d is NOT JUDGED, exit code 3)",
+    )
     val.add_argument("--json", help="write the result record to this file")
     val.add_argument(
         "--dtype",
         choices=("float32", "float64"),
-        help="float type (default: the case's; float32 runs CG to at most 1e-5)",
+        help="float type (default: the case's; float32 raises numerics.cg_rtol to 1e-5)",
     )
     val.add_argument("--quiet", action="store_true")
+    cas = sub.add_parser("cases", help="list the validation cases: judged d, dim, run time")
+    cas.add_argument("--results", default="benchmarks/results", help="the result records")
     tab = sub.add_parser("table", help="render the validation table from result records")
     tab.add_argument("--results", default="benchmarks/results")
     tab.add_argument("--docs", default="docs/validation.md")
@@ -246,6 +272,7 @@ def main(argv=None) -> int:
     commands = {
         "run": _run,
         "validate": _validate,
+        "cases": _cases,
         "table": _table,
         "calibrate": _calibrate,
         "sweep": _sweep,

@@ -30,6 +30,25 @@ def enable_dtype(cfg: SceneConfig) -> None:
         jax.config.update("jax_enable_x64", True)
 
 
+F32_CG_RTOL = 1.0e-5  # the tightest CG tolerance float32 reaches reliably
+
+
+def reachable_cg_rtol(cfg: SceneConfig) -> SceneConfig:
+    """A float32 config with ``numerics.cg_rtol`` raised to at least ``F32_CG_RTOL``, with a
+    warning naming the value used (a float32 residual stalls near 1e-6 of |b|: a tighter
+    tolerance runs CG to its cap every step); any other config as it is."""
+    rtol = cfg.numerics.cg_rtol
+    if cfg.scene.dtype != "float32" or rtol >= F32_CG_RTOL:
+        return cfg
+    warnings.warn(
+        f"{cfg.source}: scene.dtype = \"float32\" reaches no CG tolerance below "
+        f"{F32_CG_RTOL:g}: numerics.cg_rtol = {rtol:g} is raised to {F32_CG_RTOL:g} "
+        '(scene.dtype = "float64" solves tighter)',
+        stacklevel=2,
+    )
+    return cfg.override({"numerics.cg_rtol": F32_CG_RTOL})
+
+
 def with_resolution(
     cfg: SceneConfig, dx: float | None = None, t_end: float | None = None
 ) -> SceneConfig:
@@ -112,6 +131,7 @@ def stats_summary(result: simulate.RunResult, scene) -> dict:
     t_rebuild = rebuild_seconds(scene)
     return {
         "steps": result.steps,
+        "cg_rtol": float(f"{float(scene.params.cg_rtol):.7g}"),  # float32 holds 7 digits
         "cg_iters_median": float(np.median(st["cg_iters"])),
         "cg_iters_max": int(np.max(st["cg_iters"])),
         "cg_residual_max": float(np.max(st["cg_residual"])),
@@ -216,6 +236,7 @@ def run_config(
     file). ``restart``: a checkpoint of a run of the same scene to continue from; the
     output series in ``out_dir`` is cut at its step and continued.
     """
+    cfg = reachable_cg_rtol(cfg)
     enable_dtype(cfg)
     scene = build_scene(cfg)  # input errors stop here, before any output or compilation
     out_dir = Path(out_dir)

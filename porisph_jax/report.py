@@ -100,15 +100,11 @@ SUMMARY_COLUMNS += ["judged d [m]", "result", "run time [s]"]
 
 
 def judged_dx(case: str) -> float | None:
-    """The d a case is judged at: its ``[validation]`` judged_dx or target_dx, else its
-    config's scene.dx; None for a record of no bundled case."""
+    """The d a case is judged at (``cases.judged_dx``); None for a record of no bundled
+    case."""
     from porisph_jax import cases
 
-    if case not in cases.CASES:
-        return None
-    cfg = cases.load_case(case)
-    v = cfg.validation
-    return float(v.get("judged_dx", v.get("target_dx", cfg.scene.dx)))
+    return cases.judged_dx(case) if case in cases.CASES else None
 
 
 def _nearest_bound(record: dict) -> tuple[str, float, float] | None:
@@ -130,7 +126,9 @@ def _nearest_bound(record: dict) -> tuple[str, float, float] | None:
 
 def summary(records: list[dict], judged=judged_dx) -> str:
     """One line per case: its float64 record at the judged d (``judged(case)``), the
-    judged metric nearest its bound, the result and the run time (wall + compile)."""
+    judged metric nearest its bound, the result and the run time (``cases.record_seconds``)."""
+    from porisph_jax import cases
+
     rows = []
     for case in sorted({r["case"] for r in records}):
         d = judged(case)
@@ -143,7 +141,7 @@ def summary(records: list[dict], judged=judged_dx) -> str:
         name, value, bound = near if near else ("", "", "")
         rows.append(
             [case, REFERENCES.get(case, ""), name, _fmt(value), _fmt(bound), r["dx"]]
-            + [verdict(r["passed"]), f"{r['wall_s'] + r['compile_s']:.0f}"]
+            + [verdict(r["passed"]), f"{cases.record_seconds(r):.0f}"]
         )
     return markdown(SUMMARY_COLUMNS, rows)
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 
@@ -27,6 +26,7 @@ import numpy as np
 from jax import lax
 
 from porisph_jax import neighbors, xla_options
+from porisph_jax.progress import Progress
 from porisph_jax.state import Particles, Scene, StepStats
 from porisph_jax.step import make_step
 
@@ -270,6 +270,7 @@ def run(
     reallocations = 0
     cfl_retries = 0
     done = first
+    shown = Progress() if progress else None
     while _more(done, n_steps, particles, t_end, dt, dt_control):
         n = min(chunk_steps - done % chunk_steps, n_steps - done)
         if dt_control is not None:
@@ -345,17 +346,16 @@ def run(
             obs(particles, stats)
         if checkpoint is not None:
             checkpoint(Carry(particles, nbrs, multiplier))
-        if progress:
-            print(
-                f"\r  t = {float(particles.t):.4f} s  [{done}/{n_steps} steps]  "
-                f"cg {int(np.median(stats.cg_iters))} it  max|u| "
+        if shown is not None:
+            shown.update(
+                float(particles.t),
+                t_end,
+                f"[{done}/{n_steps} steps]  cg {int(np.median(stats.cg_iters))} it  max|u| "
                 f"{float(np.max(stats.max_speed)):.3g} m/s"
                 + (f"  {ids.size} outside the domain" if ids.size else ""),
-                end="",
-                file=sys.stderr,
             )
-    if progress:
-        print(file=sys.stderr)
+    if shown is not None:
+        shown.close()
     names = [f.name for f in dataclasses.fields(StepStats)]
     merged = {
         k: np.concatenate([s[k].reshape(-1) for s in all_stats]) if all_stats else np.zeros(0)

@@ -221,6 +221,7 @@ def sweep(
     as the job does (``job.run_config`` into ``out/variant_NNN``, its outputs and
     figures included; ``out`` is then required); any other scene runs its traced
     variants as one vmap batch per layout."""
+    cfg = job.reachable_cg_rtol(cfg)
     job.enable_dtype(cfg)
     if is_job_scene(cfg):
         if out is None:

@@ -107,10 +107,12 @@ def test_liu1999_eta_of_the_initial_layout_matches_the_measured_t0_profile():
 
 
 def test_float32_variant_of_a_case_loosens_only_the_cg_tolerance():
-    from porisph_jax.cases import F32_CG_RTOL, in_dtype
+    from porisph_jax.cases import in_dtype
+    from porisph_jax.job import F32_CG_RTOL
 
     cfg = load_case("hydrostatic")
-    f32 = in_dtype(cfg, "float32")
+    with pytest.warns(UserWarning, match="cg_rtol = 1e-08 is raised to 1e-05"):
+        f32 = in_dtype(cfg, "float32")
     assert f32.scene.dtype == "float32" and f32.numerics.cg_rtol == F32_CG_RTOL
     assert f32.scene.dx == cfg.scene.dx and f32.fluid == cfg.fluid
     assert in_dtype(cfg, "float64") is cfg and in_dtype(cfg, None) is cfg
@@ -242,3 +244,64 @@ def test_porous_column_variants_apply_to_a_config_with_the_mixed_relaxation():
         assert variant.numerics.ppe_form == "consistent" or (
             variant.numerics.mixed_relaxation == "off"
         )
+
+
+def test_each_case_is_judged_at_the_d_its_validation_table_or_scene_names():
+    from porisph_jax import cases
+
+    judged = {name: cases.judged_dx(name) for name in cases.CASES}
+    assert judged["caisson"] == 0.01 and judged["liu1999"] == 0.005  # their judged_dx
+    assert judged["hydrostatic"] == load_case("hydrostatic").scene.dx == 0.01
+    assert judged["thin_wall_3d"] == 0.02
+
+
+@pytest.fixture
+def fake_case(monkeypatch):
+    """The caisson and hydrostatic cases run by a module whose run returns a passing
+    record at the d it is given; the d of each call."""
+    import sys
+    import types
+
+    from porisph_jax import cases
+
+    calls = []
+
+    def run(cfg, dx=None, progress=True):
+        calls.append(dx)
+        d = cfg.scene.dx if dx is None else dx
+        return {"dx": d, "checks": {"m": True}, "passed": True}
+
+    monkeypatch.setitem(sys.modules, "fake_case", types.SimpleNamespace(run=run))
+    for name in ("caisson", "hydrostatic"):
+        monkeypatch.setitem(cases.CASES, name, "fake_case")
+    return calls
+
+
+def test_run_case_runs_the_judged_d_and_judges_no_other(fake_case):
+    from porisph_jax import cases
+
+    res = cases.run_case("caisson")  # its config's d is 0.02, judged at 0.01
+    assert fake_case[-1] == 0.01 and res["passed"] is True and res["judged_dx"] == 0.01
+    res = cases.run_case("hydrostatic")  # judged at its config's d: run as it is
+    assert fake_case[-1] is None and res["passed"] is True
+    res = cases.run_case("hydrostatic", dx=0.01)
+    assert res["passed"] is True
+    res = cases.run_case("hydrostatic", dx=0.02)
+    assert fake_case[-1] == 0.02 and res["passed"] is None and res["checks"] == {}
+
+
+def test_expected_run_time_is_the_record_at_the_judged_d(tmp_path):
+    import json
+
+    from porisph_jax import cases
+
+    def rec(name, dx, wall, dtype="float64", **more):
+        body = {"case": name, "dx": dx, "dtype": dtype, "wall_s": wall, "compile_s": 2.0}
+        (tmp_path / f"{name}_{dx}_{dtype}.json").write_text(json.dumps({**body, **more}))
+
+    rec("hydrostatic", 0.01, 100.0)
+    rec("hydrostatic", 0.02, 10.0)  # not the judged d
+    rec("dam_break", 0.02, 50.0, dtype="float32")  # not the case's dtype
+    rec("caisson", 0.01, 200.0, case2={"wall_s": 300.0, "compile_s": 3.0})
+    (tmp_path / "other.json").write_text(json.dumps([1, 2]))  # not a record
+    assert cases.expected_seconds(tmp_path) == {"caisson": 505.0, "hydrostatic": 102.0}

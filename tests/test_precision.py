@@ -45,3 +45,32 @@ def test_float32_matches_float64_on_a_tank_at_rest():
     dx = np.abs(np.asarray(p32.x[:nf], np.float64) - np.asarray(p64.x[:nf]))
     assert dx.max() < 1e-6
     assert runs["float32"].stats["cg_residual"].max() < 1e-5
+
+
+def test_float32_raises_a_cg_tolerance_it_cannot_reach_and_says_so():
+    import pytest
+
+    from porisph_jax.job import F32_CG_RTOL, reachable_cg_rtol
+
+    tight = _tank("float32").override({"numerics.cg_rtol": 1e-8})
+    with pytest.warns(UserWarning, match=r"numerics.cg_rtol = 1e-08 is raised to 1e-05"):
+        assert reachable_cg_rtol(tight).numerics.cg_rtol == F32_CG_RTOL
+    loose, f64 = _tank("float32"), _tank("float64").override({"numerics.cg_rtol": 1e-8})
+    loose = loose.override({"numerics.cg_rtol": 1e-4})
+    assert reachable_cg_rtol(loose) is loose and reachable_cg_rtol(f64) is f64
+
+
+def test_a_float32_job_records_the_cg_tolerance_it_used(tmp_path):
+    """``porisph run`` of a float32 scene with the default cg_rtol = 1e-8: the summary
+    says 1e-5 was used, and CG reached it."""
+    import pytest
+
+    from porisph_jax import job
+
+    cfg = _tank("float32").override({"numerics.cg_rtol": 1e-8, "scene.t_end": 0.004})
+    with pytest.warns(UserWarning, match="raised to 1e-05"):
+        summary = job.run_config(cfg, tmp_path / "run", progress=False)
+    solver = summary["solver"]
+    assert solver["cg_rtol"] == pytest.approx(1e-5, rel=1e-6)
+    assert solver["cg_residual_max"] <= solver["cg_rtol"]
+    assert summary["dtype"] == "float32"

@@ -48,6 +48,6 @@ def test_summary_is_one_line_per_case_at_its_judged_d_with_the_metric_nearest_it
 
 def test_summary_takes_the_judged_d_from_the_case_config():
     assert report.judged_dx("caisson") == 0.01  # [validation] judged_dx, not scene.dx
-    assert report.judged_dx("liu1999") == 0.005  # [validation] target_dx
+    assert report.judged_dx("liu1999") == 0.005  # [validation] judged_dx
     assert report.judged_dx("hydrostatic") == 0.01  # scene.dx
     assert report.judged_dx("not_a_case") is None

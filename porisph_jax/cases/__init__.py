@@ -4,8 +4,10 @@ Each case is a TOML config in this folder (its acceptance thresholds sit in its
 ``[validation]`` table, next to a comment saying where they come from) and a Python
 function that runs it, compares with its reference and returns the result record:
 ``case, dx, n_particles, steps, wall_s, compile_s, metrics{...}, thresholds{...},
-passed`` (None when the case judges nothing at this d or dtype). ``wall_s`` excludes
-compilation, which ``compile_s`` reports.
+passed``. ``wall_s`` excludes compilation, which ``compile_s`` reports. A case is
+judged at one resolution, :func:`judged_dx` (``judged_dx`` in its ``[validation]``
+table, else its ``scene.dx``); :func:`run_case` runs it there unless told another d,
+where ``passed`` is None (not judged) and ``checks`` is empty.
 """
 
 from __future__ import annotations
@@ -67,28 +69,69 @@ def reference_root() -> Path:
     )
 
 
-F32_CG_RTOL = 1.0e-5  # the tightest CG tolerance float32 reaches reliably
-
-
 def in_dtype(cfg, dtype: str | None):
-    """The config in another float type; float32 loosens cg_rtol to ``F32_CG_RTOL``
-    (a float32 residual stalls near 1e-6 of |b|, and CG would run to its cap)."""
+    """The config in another float type; float32 raises cg_rtol to what it reaches
+    (``job.reachable_cg_rtol``)."""
     if dtype is None or dtype == cfg.scene.dtype:
         return cfg
-    changes = {"scene.dtype": dtype}
-    if dtype == "float32":
-        changes["numerics.cg_rtol"] = max(cfg.numerics.cg_rtol, F32_CG_RTOL)
-    return cfg.override(changes)
+    from porisph_jax import job
+
+    return job.reachable_cg_rtol(cfg.override({"scene.dtype": dtype}))
+
+
+def judged_dx(name: str) -> float:
+    """The particle spacing d [m] at which a case's ``[validation]`` thresholds are judged:
+    its ``judged_dx``, else its ``scene.dx``."""
+    cfg = load_case(name)
+    return float(cfg.validation.get("judged_dx", cfg.scene.dx))
+
+
+def is_judged(dx: float | None, judged: float) -> bool:
+    """Whether a run at ``dx`` (None: the judged d) is judged."""
+    return dx is None or abs(float(dx) - judged) <= 1e-9 * judged
 
 
 def run_case(
     name: str, dx: float | None = None, progress: bool = True, dtype: str | None = None
 ) -> dict:
-    """Run a bundled case (optionally at another d or float type); its result record."""
+    """Run a bundled case at its judged d, or at ``dx`` (not judged elsewhere), optionally
+    in another float type; its result record, with ``judged_dx``."""
     import importlib
 
     module = importlib.import_module(CASES[name])
-    return module.run(in_dtype(load_case(name), dtype), dx=dx, progress=progress)
+    cfg, judged = load_case(name), judged_dx(name)
+    at = judged if dx is None and abs(judged - cfg.scene.dx) > 1e-9 * judged else dx
+    res = module.run(in_dtype(cfg, dtype), dx=at, progress=progress)
+    res["judged_dx"] = judged
+    if not is_judged(dx, judged):
+        res["checks"], res["passed"] = {}, None
+    return res
+
+
+def record_seconds(rec: dict) -> float:
+    """Run time of a result record [s]: its wall + compile time, with the caisson's Case 2
+    (``case2``)."""
+    total = rec["wall_s"] + rec["compile_s"]
+    if "case2" in rec:
+        total += rec["case2"]["wall_s"] + rec["case2"]["compile_s"]
+    return float(total)
+
+
+def expected_seconds(results: str | Path) -> dict:
+    """Per case, the run time [s] of its record in ``results`` (``porisph validate --json``
+    files) at its judged d and its config's dtype; a case without one is left out."""
+    import json
+
+    out = {}
+    for path in sorted(Path(results).glob("*.json")):
+        rec = json.loads(path.read_text())
+        name = rec.get("case") if isinstance(rec, dict) else None
+        if name not in CASES or "wall_s" not in rec or name in out:
+            continue
+        same_dtype = rec.get("dtype") == load_case(name).scene.dtype
+        if same_dtype and is_judged(rec["dx"], judged_dx(name)):
+            out[name] = record_seconds(rec)
+    return out
 
 
 def simulate_case(cfg, scene, probe, progress: bool):

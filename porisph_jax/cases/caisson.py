@@ -9,7 +9,8 @@ into ``runs/validate_caisson/dx<d>/<name>``); its metrics, from ``summary.json``
 - ``exit_ratio_error_<case>``: |SPH / steady exit-zone mean |i| - 1|;
 - ``sheet_pile_ratio_sph``, ``sheet_pile_ratio_steady``: Case 2 / Case 1 exit-zone
   mean |i| of each solver.
-Judged at ``judged_dx`` (10 mm, the issue's resolution); at other d reported.
+Judged at ``judged_dx`` (10 mm, the issue's resolution; ``cases.run_case``); at other d
+reported.
 """
 
 from __future__ import annotations
@@ -64,8 +65,7 @@ def run(cfg, dx=None, progress=True, out_root: str | Path = "runs/validate_caiss
         thresholds[f"exit_ratio_error_{tag}"] = val["exit_ratio_error_max"]
     for solver in ("sph", "steady"):
         thresholds[f"sheet_pile_ratio_{solver}"] = val["sheet_pile_ratio_max"]
-    judged = abs(cfg1.scene.dx - float(val["judged_dx"])) < 1e-9
-    checks = {k: metrics[k] <= v for k, v in thresholds.items()} if judged else {}
+    checks = {k: metrics[k] <= v for k, v in thresholds.items()}
     s1, s2 = summaries["case1"], summaries["case2"]
     return {
         "case": "caisson",
