@@ -38,6 +38,8 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
     [piping]      the piping check (METHOD.md §9, 2D): datum [m] (of the piezometric head),
                   gauges = [[x, z], ...] [m], exit_min, exit_max [m] (the exit-zone box),
                   average_from [s] (the steady window: average_from <= t <= t_end)
+    [[probe]]     a point whose head, pressure, velocity and porosity ``porisph run``
+                  writes at every output frame (``porisph_jax.outputs``): name, point [m]
     [validation]  free-form table, kept as a dict
 
 Consistency checked here: dt <= t_end and output_every >= dt. The geometry (fluid in
@@ -65,6 +67,7 @@ import copy
 import dataclasses
 import difflib
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -319,6 +322,16 @@ class PipingSection:
 
 
 @dataclass(frozen=True)
+class ProbeSpec:
+    """One ``[[probe]]``: a point [m] (D,) whose piezometric head, pressure, velocity
+    and porosity are written at every output frame (``porisph_jax.outputs``); name: its
+    label, the prefix of its columns in probes.csv."""
+
+    name: str
+    point: Vector
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     """A validated scene description. ``source`` names where it came from (messages)."""
 
@@ -332,6 +345,7 @@ class SceneConfig:
     thin_wall: tuple[ThinWallSpec, ...] = ()
     basin: tuple[BasinSpec, ...] = ()
     piping: PipingSection | None = None
+    probe: tuple[ProbeSpec, ...] = ()
     validation: dict = field(default_factory=dict)
     source: str = field(default="<dict>", compare=False)
 
@@ -363,6 +377,8 @@ class SceneConfig:
             out["basin"] = [dataclasses.asdict(b) for b in self.basin]
         if self.piping is not None:
             out["piping"] = _piping_dict(self.piping)
+        if self.probe:
+            out["probe"] = [{"name": q.name, "point": list(q.point)} for q in self.probe]
         if self.validation:
             out["validation"] = copy.deepcopy(self.validation)
         return out
@@ -395,6 +411,7 @@ class SceneConfig:
             "thin_wall",
             "basin",
             "piping",
+            "probe",
             "validation",
         }
         direct = {k: v for k, v in kwargs.items() if k in sections}
@@ -798,6 +815,7 @@ _TOP_LEVEL = (
     "thin_wall",
     "basin",
     "piping",
+    "probe",
     "validation",
 )
 _THIN_KEYS = {2: ("start", "end", "condition"), 3: ("origin", "edge1", "edge2", "condition")}
@@ -1068,6 +1086,40 @@ def _piping(chk: _Checker, raw: Any, dim: int, t_end: float) -> PipingSection:
     return PipingSection(**values)
 
 
+_PROBE_KEYS: dict[str, _Key] = {
+    "name": _Key("str", "the probe's name (a label, the prefix of its CSV columns)"),
+    "point": _Key("vector", "the probe point [m]"),
+}
+_PROBE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+
+
+def _probes(chk: _Checker, items: list, dim: int) -> tuple[ProbeSpec, ...]:
+    """The ``[[probe]]`` tables: name and point required, names unique and plain."""
+    out: list[ProbeSpec] = []
+    for i, table in enumerate(items):
+        path = f"probe[{i}]"
+        table = chk.table(path, table)
+        chk.unknown_keys(path, table, list(_PROBE_KEYS))
+        what = "a probe needs a name and a point"
+        name, point = (
+            _required(chk, table, path, k, spec, dim, what) for k, spec in _PROBE_KEYS.items()
+        )
+        if not _PROBE_NAME.match(name):
+            raise chk.fail(
+                f"{path}.name",
+                f"{name!r} is not allowed: {_PROBE_KEYS['name'].doc} must start with a letter "
+                "or digit and hold letters, digits, '_' and '-' only (it names CSV columns)",
+            )
+        if any(q.name == name for q in out):
+            raise chk.fail(
+                f"{path}.name",
+                f"{name!r} is not allowed: another [[probe]] has this name; give each a "
+                "name of its own",
+            )
+        out.append(ProbeSpec(name, point))
+    return tuple(out)
+
+
 def _objects(chk: _Checker, raw: dict, name: str) -> list:
     items = raw.get(name, [])
     if isinstance(items, dict):  # [fluid] written instead of [[fluid]]: accept one table
@@ -1186,6 +1238,7 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         _basin(chk, t, f"basin[{i}]", dim) for i, t in enumerate(_objects(chk, raw, "basin"))
     )
     piping = _piping(chk, raw["piping"], dim, scene.t_end) if "piping" in raw else None
+    probe = _probes(chk, _objects(chk, raw, "probe"), dim)
 
     validation = {}
     if "validation" in raw:
@@ -1202,6 +1255,7 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         thin_wall=thin_wall,
         basin=basin,
         piping=piping,
+        probe=probe,
         validation=validation,
         source=source,
     )
@@ -1233,6 +1287,7 @@ __all__ = [
     "ThinWallSpec",
     "BasinSpec",
     "PipingSection",
+    "ProbeSpec",
     "parse_config",
     "load_config",
 ]

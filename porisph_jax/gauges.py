@@ -51,9 +51,10 @@ def piezometric_head(p, z, rho: float, g: float, datum: float):
     return p / (rho * g) + z - datum
 
 
-def gauge_heads(points, x_f, head_f, vol_f, h: float, dim: int, walls=None):
-    """(G,) Shepard mean of the fluid heads at the gauge points (eq. G1); NaN for a
-    gauge with no fluid in its support. ``walls``: thin walls a pair may not cross."""
+def shepard_at(points, x_f, values, vol_f, h: float, dim: int, walls=None):
+    """(G, ...) Shepard mean ``sum_j V_j a_j W_gj / sum_j V_j W_gj`` of fluid values
+    ``values`` (n_fluid, ...) at the points (G, D) (eq. G1); NaN at a point with no fluid
+    in its support. ``walls``: thin walls a pair may not cross."""
     rel = points[:, None, :] - x_f[None, :, :]
     r = jnp.sqrt(jnp.sum(rel**2, axis=-1))
     w = kernels.w(r, h, dim) * (r < kernels.SUPPORT * h)
@@ -61,7 +62,53 @@ def gauge_heads(points, x_f, head_f, vol_f, h: float, dim: int, walls=None):
         w = jnp.where(neighbors.crossed(points[:, None, :], x_f[None, :, :], walls), 0.0, w)
     weight = w * vol_f[None, :]
     total = jnp.sum(weight, axis=1)
-    return jnp.where(total > 0.0, weight @ head_f / jnp.where(total > 0.0, total, 1.0), jnp.nan)
+    mean = jnp.tensordot(weight, values, axes=1)
+    shape = (-1,) + (1,) * (values.ndim - 1)
+    has = (total > 0.0).reshape(shape)
+    return jnp.where(has, mean / jnp.where(has, total.reshape(shape), 1.0), jnp.nan)
+
+
+def gauge_heads(points, x_f, head_f, vol_f, h: float, dim: int, walls=None):
+    """(G,) Shepard mean of the fluid heads at the gauge points (eq. G1), NaN for a gauge
+    with no fluid in its support (:func:`shepard_at`)."""
+    return shepard_at(points, x_f, head_f, vol_f, h, dim, walls)
+
+
+def make_point_probe(scene: Scene, points):
+    """``probe(particles) -> dict`` of jnp arrays at the points (G, D) [m]: ``head`` (G,)
+    Piezo = P / (rho_w |g|) + z [m] (datum z = 0); ``pressure`` (G,) rho_w |g| (head - z_g)
+    [Pa]; ``velocity`` (G, D) the Darcy velocity [m/s]; ``porosity`` (G,) [-]: Shepard
+    means of the fluid in the support (eq. G1, not across a thin wall), NaN with none;
+    ``volume`` (n_fluid,) the fluid volumes V_i = m_i / (eps_i rho_w) [m^D] (§3).
+
+    The pressure comes from the interpolated head, as the gauges' does: a support cut by
+    a wall or the surface biases a mean of P by rho g times the offset, not the head."""
+    facts, boundary, params = scene.facts, scene.boundary, scene.params
+    nf = facts.n_fluid
+    rho = float(params.rho)
+    g = float(jnp.linalg.norm(params.gravity))
+    pts = jnp.asarray(np.asarray(points, float).reshape(-1, facts.dim), scene.particles.x.dtype)
+    walls = boundary.thin if facts.thin else None
+
+    @xla_options.jit
+    def probe(particles):
+        x = particles.x[:nf]
+        eps = scene_medium(particles.x, boundary, params, facts).eps
+        vol_f, _ = volumes(particles.mass, eps, rho, facts)
+
+        def at(values):
+            return shepard_at(pts, x, values, vol_f, facts.h, facts.dim, walls)
+
+        head = at(piezometric_head(particles.p[:nf], x[:, -1], rho, g, 0.0))
+        return {
+            "head": head,
+            "pressure": rho * g * (head - pts[:, -1]),
+            "velocity": at(particles.u[:nf]),
+            "porosity": at(eps),
+            "volume": vol_f,
+        }
+
+    return probe
 
 
 def same_side(inside_all, pairs, n_fluid: int):
@@ -125,6 +172,24 @@ def make_probe(scene: Scene, points, datum: float):
     return probe
 
 
+class ProbeNeighbours:
+    """``neighbours(particles) -> nbrs``: a probe's own neighbour list (module doc),
+    updated from call to call and allocated again when it overflows."""
+
+    def __init__(self, scene: Scene):
+        self._scene = scene
+        self._nfn = neighbors.neighbor_fn(scene.facts, 1.5)
+        self._nbrs = None
+
+    def __call__(self, particles):
+        x = neighbors.union_positions(particles.x, self._scene.boundary, self._scene.facts)
+        if self._nbrs is not None:
+            self._nbrs = self._nbrs.update(x)
+        if self._nbrs is None or bool(neighbors.overflowed(self._nbrs)):
+            self._nbrs = self._nfn.allocate(x)
+        return self._nbrs
+
+
 @dataclass
 class Recorder:
     """Observer ``recorder(particles, stats)`` for ``simulate.run`` (module doc).
@@ -143,18 +208,8 @@ class Recorder:
     samples: int = 0
 
     def __post_init__(self):
-        facts = self.scene.facts
         self._probe = make_probe(self.scene, self.points, self.datum)
-        self._nfn = neighbors.neighbor_fn(facts, 1.5)
-        self._nbrs = None
-
-    def _neighbours(self, particles):
-        x = neighbors.union_positions(particles.x, self.scene.boundary, self.scene.facts)
-        if self._nbrs is not None:
-            self._nbrs = self._nbrs.update(x)
-        if self._nbrs is None or bool(neighbors.overflowed(self._nbrs)):
-            self._nbrs = self._nfn.allocate(x)
-        return self._nbrs
+        self._neighbours = ProbeNeighbours(self.scene)
 
     def __call__(self, particles, stats=None):
         out = self._probe(particles, self._neighbours(particles))

@@ -545,6 +545,65 @@ def read_frames(
     return out
 
 
+# --------------------------------------------------------------------------- CSV series
+
+
+def _csv_cell(value) -> str:
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        return str(int(value))
+    return repr(float(value))
+
+
+class CsvSeries:
+    """Rows appended to a CSV file as a run goes (one header line, comma-separated).
+
+    Args:
+      path: the file; a new series writes it with ``header`` only.
+      header: the column names; one of them is ``step``.
+      after_step: continue a series (restart): an existing file with this header keeps
+        its rows with ``step <= after_step`` (rewritten atomically, a partly written
+        last line dropped); otherwise a new series.
+
+    Each :meth:`append` is flushed to disk, so a killed run leaves the rows of its
+    finished frames. Integers are written as such, floats in their shortest exact form,
+    NaN as ``nan``.
+    """
+
+    def __init__(self, path: str | os.PathLike, header, *, after_step: int | None = None):
+        self.path = Path(path)
+        self.header = tuple(header)
+        step = self.header.index("step")
+        kept: list[str] = []
+        if after_step is not None and self.path.exists():
+            lines = self.path.read_text(encoding="utf-8").split("\n")[:-1]  # whole lines
+            if lines and lines[0] == ",".join(self.header):
+                for line in lines[1:]:
+                    cells = line.split(",")
+                    if len(cells) == len(self.header) and int(cells[step]) <= after_step:
+                        kept.append(line)
+        text = "".join(f"{line}\n" for line in [",".join(self.header), *kept])
+        atomic_write_text(self.path, text)
+
+    def append(self, rows) -> None:
+        """Append rows (sequences of len(header) numbers) and flush them to disk."""
+        text = "".join(",".join(_csv_cell(v) for v in row) + "\n" for row in rows)
+        with open(self.path, "a", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """A :class:`CsvSeries` file as {column: (rows,) float array}."""
+    with open(path, encoding="utf-8") as f:
+        header = f.readline().strip().split(",")
+        lines = [line for line in f if line.strip()]
+    data = np.zeros((0, len(header)))
+    if lines:
+        data = np.loadtxt(lines, delimiter=",", ndmin=2).reshape(-1, len(header))
+    return {name: data[:, k] for k, name in enumerate(header)}
+
+
 # --------------------------------------------------------------------------- summary.json
 
 

@@ -1,7 +1,8 @@
 """A run as users start it: config -> scene -> simulate -> output folder.
 
 Kept apart from the numerics (I/O only here): writes the HDF5/XDMF particle series
-(``io.ParticleWriter``) every ``output_every`` seconds, a checkpoint every
+(``io.ParticleWriter``) and the free-surface profile, probe series and porous markers
+(``outputs``) every ``output_every`` seconds, a checkpoint every
 ``checkpoint_frames`` frames, at the end and on a failure (``checkpoint``), and a
 ``summary.json``; ``run_config(..., restart=CHECKPOINT)`` continues a run.
 """
@@ -17,7 +18,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from porisph_jax import basins, checkpoint, gauges, io, neighbors, simulate, timestep, xla_options
+from porisph_jax import (
+    basins,
+    checkpoint,
+    gauges,
+    io,
+    neighbors,
+    outputs,
+    simulate,
+    timestep,
+    xla_options,
+)
 from porisph_jax.config import SceneConfig
 from porisph_jax.scene import build_scene
 
@@ -257,6 +268,7 @@ def run_config(
     if restart is None and ckpt_path.exists():
         ckpt_path.unlink()  # a new run: the old checkpoint is of another run
     writer, reopened = _writer(out_dir, cfg, scene, None if start is None else ckpt.step)
+    measured = outputs.FrameOutputs(cfg, scene, out_dir, None if start is None else ckpt.step)
     write_times: list[float] = []
     next_t = {"t": 0.0}
 
@@ -270,6 +282,7 @@ def run_config(
             due = stats is None or int(particles.step) % per_frame == 0
         if due:
             writer.write_frame(t, int(particles.step), frame_fields(particles, scene))
+            measured(particles)
             next_t["t"] = t + cfg.scene.output_every
 
     def save(carry, reason="output", message=""):
@@ -337,7 +350,11 @@ def run_config(
         "wall_s": result.wall_s,
         "compile_s": result.compile_s,
         "frames": len(writer.frames),
-        "output": {"xdmf": writer.xdmf_path.name, "hdf5": f"{cfg.scene.name}.h5"},
+        "output": {
+            "xdmf": writer.xdmf_path.name,
+            "hdf5": f"{cfg.scene.name}.h5",
+            **measured.files(),
+        },
         "checkpoint": {
             "file": ckpt_path.name,
             "every_frames": cfg.scene.checkpoint_frames,

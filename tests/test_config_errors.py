@@ -273,6 +273,32 @@ PARSE_ERRORS = [
         "piping.gauges[0]",
         ["must have 2 components", "gauge point"],
     ),
+    (
+        "probe-no-point",
+        _with(("probe", [{"name": "P1"}])),
+        "probe[0].point",
+        ["missing key 'point'", "the probe point [m]"],
+    ),
+    (
+        "probe-3-components",
+        _with(("probe", [{"name": "P1", "point": [0.1, 0.1, 0.1]}])),
+        "probe[0].point",
+        ["must have 2 components", "probe point"],
+    ),
+    (
+        "probe-name-comma",
+        _with(("probe", [{"name": "P,1", "point": [0.1, 0.1]}])),
+        "probe[0].name",
+        ["'P,1' is not allowed", "letters, digits"],
+    ),
+    (
+        "probe-name-twice",
+        _with(
+            ("probe", [{"name": "P1", "point": [0.1, 0.1]}, {"name": "P1", "point": [0.2, 0.1]}])
+        ),
+        "probe[1].name",
+        ["'P1' is not allowed", "another [[probe]] has this name"],
+    ),
 ]
 
 SCENE_ERRORS = [

@@ -145,3 +145,24 @@ def test_the_window_spread_is_the_standard_deviation_over_the_window():
     n = int(np.sum(t >= 0.5))  # 11 samples, alternating: 6 of one sign, 5 of the other
     expected = a * np.sqrt(1.0 - (1.0 / n) ** 2)
     np.testing.assert_allclose(spread, [expected, 0.0], atol=1e-12)
+
+
+def test_point_probe_reads_the_hydrostatic_pressure_beside_walls_and_in_the_pores():
+    """Every particle given P = rho g (H - z): the probes read rho g (H - z_probe) to
+    round-off (the head is uniform, so its Shepard mean is exact also where the support
+    is cut by the floor, a wall or the surface), no velocity, and the porosity of where
+    they stand: 1 in open water, about eps0 = 0.5 amid the material."""
+    jax.config.update("jax_enable_x64", True)
+    scene = build_scene(parse_config(PORE))
+    x = np.asarray(scene.particles.x)
+    level = 0.3
+    part = scene.particles.set(p=jnp.asarray(RHO * G * (level - x[:, 1])))
+    points = np.array([[0.2, 0.25], [0.2, 0.08], [0.005, 0.005], [0.39, 0.29]])
+    out = jax.tree_util.tree_map(np.asarray, gauges.make_point_probe(scene, points)(part))
+    assert np.allclose(out["head"], level, atol=1e-12)
+    assert np.allclose(out["pressure"], RHO * G * (level - points[:, 1]), atol=1e-8)
+    assert np.allclose(out["velocity"], 0.0) and out["velocity"].shape == (4, 2)
+    assert out["porosity"][0] == pytest.approx(1.0, abs=1e-9)
+    assert out["porosity"][1] == pytest.approx(0.5, abs=0.02)
+    outside = gauges.make_point_probe(scene, [[0.2, 0.39]])(part)  # 3 d above the water
+    assert np.isnan(np.asarray(outside["head"])).all()

@@ -276,3 +276,21 @@ def test_killed_writer_leaves_readable_files(tmp_path):
     writer = io.ParticleWriter.reopen(tmp_path, "run")
     assert len(writer) == len(frames)
     assert not list(frames_dir.glob("*.tmp"))
+
+
+def test_csv_series_appends_and_a_restart_cuts_at_its_step(tmp_path):
+    path = tmp_path / "p.csv"
+    series = io.CsvSeries(path, ("t", "step", "eta"))
+    series.append([[0.0, 0, 0.5], [0.1, 10, float("nan")]])
+    series.append([[0.2, 20, 0.25]])
+    with open(path, "a", encoding="utf-8") as f:
+        f.write("0.3,30,0.1")  # a row cut off by a killed run
+    got = io.read_csv(path)
+    assert list(got) == ["t", "step", "eta"] and got["step"].tolist() == [0, 10, 20, 30]
+    assert np.isnan(got["eta"][1]) and got["eta"][2] == 0.25
+    again = io.CsvSeries(path, ("t", "step", "eta"), after_step=10)
+    assert io.read_csv(path)["step"].tolist() == [0, 10]
+    again.append([[0.2, 20, 0.125]])
+    assert io.read_csv(path)["eta"].tolist()[-1] == 0.125
+    io.CsvSeries(path, ("t", "step", "other"), after_step=10)  # another header: a new file
+    assert io.read_csv(path)["step"].size == 0
