@@ -6,8 +6,10 @@ and logged):
 
 * :data:`CONFIG_CHECKS`, on the config alone (before any particle is laid):
   objects inside ``[domain]`` (fluid of a periodic scene is wrapped into it instead);
-  fluid and wall boxes at least one spacing dx thick (a box extent that is not a
-  multiple of dx only warns); tanks at least :data:`TANK_MIN_CELLS` dx wide.
+  fluid and wall boxes at least one spacing dx thick (a fluid box extent that is not a
+  multiple of dx is laid in whole cells a little wider than dx, :func:`fluid_cells`, and
+  warns; refused beyond :data:`STRETCH_MAX`); tanks at least :data:`TANK_MIN_CELLS` dx
+  wide.
 * :data:`PARTICLE_CHECKS`, on the laid particles: every object lays particles; no fluid
   object loses more than :data:`TANK_LOSS_MAX` of its particles to a tank (fluid laid
   outside a tank is a mistake) nor more than :data:`SOLID_LOSS_MAX` to a solid box or
@@ -31,6 +33,10 @@ TANK_LOSS_MAX = 0.02  # fraction of a fluid object a tank may swallow (lattice r
 SOLID_LOSS_MAX = 0.5  # fraction a solid box/polygon may carve out of a fluid object
 TANK_MIN_CELLS = 5  # a tank's inner extent in dx: 2 x the support 2 hk = 2.4 dx, rounded up
 _TOL = 1e-6  # relative to dx, for extents and bounds
+# the widest cell a fluid box is laid in [dx]: on a lattice of spacings (dx, 1.25 dx) the
+# kernel sum (hk = 1.2 dx) is within 0.24 % of the square lattice's and the moment c of
+# L within 0.6 %; at 1.5 dx they are 1.3 % and 13 % off
+STRETCH_MAX = 1.25
 MOMENT_MIN = 0.5  # the pore water's lattice moment c below which the kernel is refused
 MOMENT_SUGGEST = 0.9  # ... and the c that the suggested numerics.h_over_d reaches
 
@@ -87,12 +93,22 @@ def inside_domain(cfg: SceneConfig) -> list[str]:
     return []
 
 
+def fluid_cells(extent, d: float) -> np.ndarray:
+    """(D,) int: the cells per axis a fluid box of ``extent`` (D,) [m] is laid in,
+    floor(extent / dx) (at least 1), each ``extent / n`` >= dx wide: the box's faces, its
+    water level and its volume are exact, and no row lies nearer a face than dx/2 (a
+    wall there would drop it)."""
+    return np.maximum(np.floor(np.asarray(extent, float) / d + _TOL).astype(int), 1)
+
+
 def box_thickness(cfg: SceneConfig) -> list[str]:
-    """Fluid and wall boxes at least one dx thick; fluid box extents multiples of dx.
+    """Fluid and wall boxes at least one dx thick; fluid box extents whole cells.
 
     A box thinner than dx gets less than one layer of particles (zero for a wall, one
     row of wrong volume for fluid): an error. A fluid extent off a multiple of dx by more
-    than 1e-6 dx fills round(extent / dx) cells, slightly more or less water: a warning.
+    than 1e-6 dx is laid in :func:`fluid_cells`, a little wider than dx: a warning; an
+    error, naming the nearest whole-cell bounds, where a cell would be wider than
+    ``STRETCH_MAX`` dx.
     """
     d = cfg.scene.dx
     warnings = []
@@ -111,13 +127,36 @@ def box_thickness(cfg: SceneConfig) -> list[str]:
                     f"less than one particle spacing dx = {d:g} [m]; a box must be at "
                     "least dx thick in every direction: make it thicker or lower scene.dx",
                 )
-            off = np.abs(np.rint(extent / d) * d - extent)
-            if name == "fluid" and np.any(off > _TOL * d):
-                warnings.append(
-                    f"fluid[{i}]: extent {_vec(extent)} is not a multiple of dx = {d!r}; "
-                    "the lattice fills round(extent/dx) cells"
-                )
+            if name == "fluid":
+                warnings += _fluid_box_cells(cfg, i, spec, extent)
     return warnings
+
+
+def _fluid_box_cells(cfg: SceneConfig, i: int, spec, extent: np.ndarray) -> list[str]:
+    """The warning (or the error) of a fluid box that is not whole cells of dx."""
+    d = cfg.scene.dx
+    n = fluid_cells(extent, d)
+    if np.all(np.abs(n * d - extent) <= _TOL * d):
+        return []
+    lo, width = np.asarray(spec.min, float), extent / n
+    k = int(np.argmax(width))
+    if width[k] > STRETCH_MAX * d * (1.0 + _TOL):
+        raise ConfigError(
+            cfg.source,
+            f"fluid[{i}].max",
+            f"{_vec(spec.max)} is not allowed: the box {_vec(spec.min)} .. {_vec(spec.max)} "
+            f"[m] is {extent[k] / d:.4g} dx in component {k}, not a whole number of cells "
+            f"of dx = {d:g} m, and laid in {n[k]} cell(s) its particles would lie "
+            f"{width[k] / d:.3g} dx apart (at most {STRETCH_MAX:g} dx): set max[{k}] = "
+            f"{lo[k] + n[k] * d:g} or {lo[k] + (n[k] + 1) * d:g} (whole cells of dx), or "
+            f"a dx that divides {extent[k]:g} m",
+        )
+    whole = lo + np.maximum(np.rint(extent / d), 1) * d
+    return [
+        f"fluid[{i}]: extent {_vec(extent)} is not a whole number of dx = {d!r}: laid in "
+        f"{n.tolist()} cells of {_vec(width)} m, so that its faces, level and volume are "
+        f"exact (on the lattice of dx itself with max = {_vec(whole)})"
+    ]
 
 
 def tank_width(cfg: SceneConfig) -> list[str]:

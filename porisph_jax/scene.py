@@ -4,7 +4,10 @@ Numpy (float64) for the generation, converted to jnp arrays of the config dtype 
 end. The rules (see also METHOD.md Notation and §6):
 
 * Fluid, on a lattice of spacing d at cell centres. A box [a, b] gets
-  ``a + (i + 0.5) d`` for ``i in range(round((b - a) / d))`` per axis; a polygon gets the
+  ``a + (i + 0.5) w`` for ``i < n = floor((b - a) / d)`` per axis, ``w = (b - a) / n``
+  (= d for a box of whole cells; ``checks.fluid_cells``: a box of another extent keeps
+  its faces, level and volume, its cells up to ``checks.STRETCH_MAX`` d wide, of
+  volume prod(w)); a polygon gets the
   points of the global lattice (cell centres ``origin + (i + 0.5) d``, origin 0, or
   ``domain.min`` when periodic) inside it. Fluid points inside a wall solid (for a
   tank: anywhere outside its inner box, below the rim) or closer than d/2 to it are
@@ -72,8 +75,8 @@ end. The rules (see also METHOD.md Notation and §6):
   particles beyond the pile, whose markers measure the pressure on the far side; in
   Case 2 that leak doubled the exit gradient (0.127 against the steady 0.062).
 * Order: all fluid, then all walls, then all thin-wall particles (kind 2).
-  ``mass = rho eps_cell V_cell`` (``rho d^D`` in open
-  water and for walls); fluid ``u`` = the object's initial velocity, walls 0; ``p = 0``,
+  ``mass = rho eps_cell V_cell`` (``rho d^D`` for walls and in open water of whole
+  cells); fluid ``u`` = the object's initial velocity, walls 0; ``p = 0``,
   ``t = 0``, ``step = 0``; ``kind`` 0 fluid, 1 wall, 2 thin wall.
 * Neighbour box (:class:`SceneFacts`): ``origin = min(x) - 4 d``,
   ``box = max(x) - min(x) + 8 d``; periodic: ``origin = domain.min``,
@@ -211,13 +214,15 @@ class ParticleSet:
 # --------------------------------------------------------------------------- lattices
 
 
-def box_lattice(lo, hi, d: float) -> np.ndarray:
-    """Cell centres ``lo + (i + 0.5) d``, ``i < round((hi - lo) / d)`` per axis, (n, D)."""
+def box_lattice(lo, hi, d: float) -> tuple[np.ndarray, float]:
+    """Cell centres ``lo + (i + 0.5) w`` (n, D) of ``checks.fluid_cells`` cells per axis,
+    ``w = (hi - lo) / cells`` (d for whole cells), and the cell volume prod(w) [m^D]."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    counts = np.rint((hi - lo) / d).astype(int)
-    axes = [lo[k] + (np.arange(counts[k]) + 0.5) * d for k in range(len(lo))]
+    counts = checks.fluid_cells(hi - lo, d)
+    width = (hi - lo) / counts
+    axes = [lo[k] + (np.arange(counts[k]) + 0.5) * width[k] for k in range(len(lo))]
     grid = np.meshgrid(*axes, indexing="ij")
-    return np.stack([g.ravel() for g in grid], axis=1)
+    return np.stack([g.ravel() for g in grid], axis=1), float(np.prod(width))
 
 
 def lattice_indices(lo, hi, d: float, origin) -> np.ndarray:
@@ -251,14 +256,17 @@ def _chunked(fn, points: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- fluid
 
 
-def fluid_points(spec: FluidSpec, d: float, origin) -> np.ndarray:
-    """The fluid lattice of one [[fluid]] object, (n, D) [m] (module docstring rules)."""
+def fluid_points(spec: FluidSpec, d: float, origin) -> tuple[np.ndarray, np.ndarray]:
+    """The fluid lattice of one [[fluid]] object, (n, D) [m] (module docstring rules),
+    and the volume of each point's cell (n,) [m^D]."""
     shape = spec.geometry()
     if spec.shape == "box":
-        return box_lattice(shape.lo, shape.hi, d)
+        pts, cell = box_lattice(shape.lo, shape.hi, d)
+        return pts, np.full(len(pts), cell)
     lo, hi = shape.bounds()
     pts = lattice_points(lattice_indices(lo, hi, d, origin), d, origin)
-    return pts[_chunked(shape.contains, pts)]
+    pts = pts[_chunked(shape.contains, pts)]
+    return pts, np.full(len(pts), d ** len(lo))
 
 
 def porous_spacing(eps0: float, d: float, dim: int) -> float:
@@ -336,14 +344,14 @@ def _in_any(shapes, points: np.ndarray) -> np.ndarray:
 def lay_fluid(spec: FluidSpec, cfg: SceneConfig, origin) -> tuple[np.ndarray, np.ndarray]:
     """All points of one [[fluid]] object and their water volumes m / rho_w (n,).
 
-    Open water on the lattice of spacing d; inside each material (first one wins) the
-    points of :func:`porous_fluid_points`.
+    Open water on the lattice of spacing d (:func:`fluid_points`); inside each material
+    (first one wins) the points of :func:`porous_fluid_points`.
     """
     d, dim = cfg.scene.dx, cfg.scene.dim
     regions = [m.geometry() for m in cfg.porous]
-    pts = fluid_points(spec, d, origin)
-    pts = pts[~_in_any(regions, pts)]
-    parts, water = [pts], [np.full(len(pts), d**dim)]
+    pts, cells = fluid_points(spec, d, origin)
+    open_water = ~_in_any(regions, pts)
+    parts, water = [pts[open_water]], [cells[open_water]]
     thin = [t.geometry() for t in cfg.thin_wall]
     for k, material in enumerate(cfg.porous):
         inner, cells = porous_fluid_points(spec, material, d, dim, thin)

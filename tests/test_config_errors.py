@@ -360,6 +360,13 @@ SCENE_ERRORS = [
         ["[0.4, 0.01]", "0.01 m thick in component 1", "dx = 0.02", "at least dx thick"],
     ),
     (
+        "fluid-box-cells-too-wide",
+        _with(("fluid[0].max", [0.4, 0.03])),
+        "fluid[0].max",
+        ["[0.4, 0.03]", "1.5 dx in component 1", "1.5 dx apart", "at most 1.25 dx"]
+        + ["set max[1] = 0.02 or 0.04", "a dx that divides 0.03 m"],
+    ),
+    (
         "wall-box-thinner-than-dx",
         _with(("wall", BASE["wall"] + [_box((0.45, 0.0), (0.46, 0.2))])),
         "wall[1].max",
@@ -544,7 +551,7 @@ def test_warnings_are_kept_not_raised():
     )
     _, notes = build_scene_with_notes(parse_config(raw))
     text = " | ".join(notes.messages)
-    assert "fluid[0]: extent" in text and "not a multiple of dx" in text
+    assert "fluid[0]: extent" in text and "not a whole number of dx" in text
     assert "lie inside wall[1]" in text and "dropped" in text
     assert "fluid[1]: 20 particles lie above the rim z = 0.4 m of wall[0]" in text
 

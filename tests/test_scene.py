@@ -49,10 +49,26 @@ def hydrostatic():
 
 
 def test_box_lattice_exact_count():
-    pts = box_lattice((0.0, 0.0), (1.0, 0.5), D)
-    assert pts.shape == (5000, 2)
+    pts, cell = box_lattice((0.0, 0.0), (1.0, 0.5), D)
+    assert pts.shape == (5000, 2) and cell == pytest.approx(D**2)
     np.testing.assert_allclose(pts.min(0), [0.005, 0.005])
     np.testing.assert_allclose(pts.max(0), [0.995, 0.495])
+
+
+def test_a_fluid_box_off_whole_cells_keeps_its_level_and_volume_beside_pores():
+    """Water 0.025 m deep at d = 0.01 m (2.5 cells), half of it in a porous box: the open
+    water is laid in 2 rows of 12.5 mm cells, the pores in 2 rows of 12.5 mm (their
+    spacing 15.8 mm, fitted): both sides hold 0.025 m of water and their top rows lie
+    half a cell below 0.025 m."""
+    porous = [{"shape": "box", "min": [0.2, 0.0], "max": [0.4, 0.1], "eps0": 0.4, "d50": 0.01}]
+    cfg = config([box((0, 0), (0.4, 0.025))], [tank((0, 0), (0.4, 0.2))], porous=porous)
+    scene, notes = build_scene_with_notes(cfg)
+    x, _, _, _ = split(scene)
+    water = np.asarray(scene.particles.mass[: scene.facts.n_fluid]) / cfg.physics.rho
+    for side, eps in ((x[:, 0] < 0.2, 1.0), (x[:, 0] > 0.2, 0.4)):
+        assert water[side].sum() == pytest.approx(eps * 0.2 * 0.025, rel=1e-12)
+        np.testing.assert_allclose(np.unique(x[side, 1].round(9)), [0.00625, 0.01875])
+    assert any("laid in [40, 2] cells of [0.01, 0.0125] m" in m for m in notes.messages)
 
 
 def test_hydrostatic_counts(hydrostatic):
