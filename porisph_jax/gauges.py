@@ -74,6 +74,15 @@ def gauge_heads(points, x_f, head_f, vol_f, h: float, dim: int, walls=None):
     return shepard_at(points, x_f, head_f, vol_f, h, dim, walls)
 
 
+def _constants(scene: Scene, points):
+    """(rho_w, |g|, the points (G, D) in the scene's dtype, the thin walls a pair may not
+    cross or None): what a probe holds fixed."""
+    facts = scene.facts
+    pts = jnp.asarray(np.asarray(points, float).reshape(-1, facts.dim), scene.particles.x.dtype)
+    walls = scene.boundary.thin if facts.thin else None
+    return float(scene.params.rho), float(jnp.linalg.norm(scene.params.gravity)), pts, walls
+
+
 def make_point_probe(scene: Scene, points):
     """``probe(particles) -> dict`` of jnp arrays at the points (G, D) [m]: ``head`` (G,)
     Piezo = P / (rho_w |g|) + z [m] (datum z = 0); ``pressure`` (G,) rho_w |g| (head - z_g)
@@ -85,10 +94,7 @@ def make_point_probe(scene: Scene, points):
     a wall or the surface biases a mean of P by rho g times the offset, not the head."""
     facts, boundary, params = scene.facts, scene.boundary, scene.params
     nf = facts.n_fluid
-    rho = float(params.rho)
-    g = float(jnp.linalg.norm(params.gravity))
-    pts = jnp.asarray(np.asarray(points, float).reshape(-1, facts.dim), scene.particles.x.dtype)
-    walls = boundary.thin if facts.thin else None
+    rho, g, pts, walls = _constants(scene, points)
 
     @xla_options.jit
     def probe(particles):
@@ -140,10 +146,7 @@ def make_probe(scene: Scene, points, datum: float):
     """
     facts, boundary, params = scene.facts, scene.boundary, scene.params
     nf = facts.n_fluid
-    rho = float(params.rho)
-    g = float(jnp.linalg.norm(params.gravity))
-    pts = jnp.asarray(np.asarray(points, float).reshape(-1, facts.dim), scene.particles.x.dtype)
-    walls = boundary.thin if facts.thin else None
+    rho, g, pts, walls = _constants(scene, points)
 
     @xla_options.jit
     def probe(particles, nbrs):
