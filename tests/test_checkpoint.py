@@ -150,6 +150,9 @@ def test_job_restart_continues_the_output_series(tmp_path, cfg, full):
     assert again["frames"] == 5 and again["restart"]["step"] == 20
     assert [s for _, s, _ in io.read_frames(out, "ckpt")] == [0, 10, 20, 30, 40]
     assert io.read_summary(out)["restart"]["checkpoint"] == str(saved)
+    # so does the free-surface profile: each frame's columns once
+    steps, rows = np.unique(io.read_csv(out / "surface_profile.csv")["step"], return_counts=True)
+    assert steps.tolist() == [0, 10, 20, 30, 40] and len(set(rows.tolist())) == 1
 
 
 def _other_scene(scene):

@@ -104,3 +104,21 @@ def test_the_markers_xdmf_parses_and_names_the_marker_arrays(tmp_path):
     assert np.allclose(data["porosity"], 0.5)
     # the particles' own series is another file: its frames are not the markers'
     assert [s for _, s, _ in io.read_frames(tmp_path, "still")] == []
+
+
+def test_probe_columns_name_each_probe_and_quantity_in_3d():
+    raw = {
+        "scene": {"dim": 3, "dx": D},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0, 0.0], "max": [0.1, 0.1, 0.1]}],
+        "probe": [{"name": "a", "point": [0.05, 0.05, 0.02]}, {"name": "b-2", "point": [0, 0, 0]}],
+    }
+    header = outputs.probe_header(parse_config(raw))
+    quantities = ["head", "pressure", "u_x", "u_y", "u_z", "porosity"]
+    assert header == ("t", "step", *(f"{n}_{q}" for n in ("a", "b-2") for q in quantities))
+    values = {
+        "head": np.array([1.0, 2.0]),
+        "pressure": np.array([3.0, 4.0]),
+        "velocity": np.array([[5.0, 6.0, 7.0], [8.0, 9.0, 10.0]]),
+        "porosity": np.array([0.5, 1.0]),
+    }
+    assert outputs.probe_row(values) == [1, 3, 5, 6, 7, 0.5, 2, 4, 8, 9, 10, 1.0]
