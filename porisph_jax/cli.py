@@ -9,6 +9,7 @@
                 [--max-iter N] [--dx D] [--json FILE]
     porisph sweep CONFIG --set KEY=V1,V2,... [--set ...] [--out DIR] [--dx D]
                 [--t-end T] [--sequential]
+    porisph design CONFIG [--out DIR] [--h H] [--sph] [--sph-dx D]
     porisph bench [CASES...] [--dx D [D ...]] [--dtype float32|float64] [--repeats R]
 
 Errors in the input (config keys, missing files, a checkpoint of another scene or a
@@ -189,6 +190,12 @@ def _sweep(args) -> int:
     return 0
 
 
+def _design(args) -> int:
+    from porisph_jax import design
+
+    return design.command(args)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="porisph", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -265,6 +272,15 @@ def main(argv=None) -> int:
     swp.add_argument("--t-end", type=float, help="end time [s]")
     swp.add_argument("--sequential", action="store_true", help="no vmap: one run after another")
     swp.add_argument("--quiet", action="store_true")
+    des = sub.add_parser("design", help="the sheet-pile design study on the steady solver")
+    des.add_argument("config", help="scene TOML file with a [design] table")
+    des.add_argument("--out", help="output folder (default runs/<scene name>_design)")
+    des.add_argument("--h", type=float, help="steady grid spacing [m] (default design.h)")
+    des.add_argument(
+        "--sph", action="store_true", help="also run the chosen design and its neighbours by SPH"
+    )
+    des.add_argument("--sph-dx", type=float, help="d of the SPH check [m] (default design.sph_dx)")
+    des.add_argument("--quiet", action="store_true")
     from porisph_jax import bench
 
     bench.add_parser(sub)
@@ -276,6 +292,7 @@ def main(argv=None) -> int:
         "table": _table,
         "calibrate": _calibrate,
         "sweep": _sweep,
+        "design": _design,
         "bench": bench.command,
     }
     try:

@@ -38,6 +38,12 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
     [piping]      the piping check (METHOD.md §9, 2D): datum [m] (of the piezometric head),
                   gauges = [[x, z], ...] [m], exit_min, exit_max [m] (the exit-zone box),
                   average_from [s] (the steady window: average_from <= t <= t_end)
+    [design]      the sheet-pile design study on the steady solver (2D, needs the
+                  [piping] exit box; ``porisph_jax.design``): tips [m] (the pile tip
+                  heights), sea_x, harbour_x [m] (the pile positions), layouts =
+                  ["sea", "harbour", "both"], top [m] (default the mound's crest),
+                  level_differences [m], level_difference = 0.1 [m] (the design's),
+                  target_safety = 4.0, h = 0.01 [m] (the grid), sph_dx = 0.02 [m]
     [[probe]]     a point whose head, pressure, velocity and porosity ``porisph run``
                   writes at every output frame (``porisph_jax.outputs``): name, point [m]
     [validation]  free-form table, kept as a dict
@@ -321,6 +327,33 @@ class PipingSection:
     steady_tolerance: float = 0.005
 
 
+DESIGN_LAYOUTS = ("sea", "harbour", "both")
+
+
+@dataclass(frozen=True)
+class DesignSection:
+    """``[design]``, the sheet-pile study (``porisph_jax.design``): tips: the pile tip
+    heights z [m] (each pile runs from its tip up to ``top``); sea_x, harbour_x: the
+    positions x [m] of a sea-side and a harbour-side pile; layouts: which piles a
+    design has ("sea", "harbour" or "both", one tip for both); top: the piles' top
+    z [m] (None: the mound's highest vertex); level_differences: the water-level
+    differences dH [m] studied (the higher basin's level is the lower one's plus
+    dH); level_difference: the dH [m] the design must hold (studied too);
+    target_safety: the least safety factor i_c / (exit-zone mean |i|) of a design;
+    h: the steady solver's grid spacing [m]; sph_dx: d [m] of the SPH check."""
+
+    tips: tuple[float, ...]
+    sea_x: tuple[float, ...] = ()
+    harbour_x: tuple[float, ...] = ()
+    layouts: tuple[str, ...] = DESIGN_LAYOUTS
+    top: float | None = None
+    level_differences: tuple[float, ...] = (0.05, 0.1, 0.15)
+    level_difference: float = 0.1
+    target_safety: float = 4.0
+    h: float = 0.01
+    sph_dx: float = 0.02
+
+
 @dataclass(frozen=True)
 class ProbeSpec:
     """One ``[[probe]]``: a point [m] (D,) whose piezometric head, pressure, velocity
@@ -345,6 +378,7 @@ class SceneConfig:
     thin_wall: tuple[ThinWallSpec, ...] = ()
     basin: tuple[BasinSpec, ...] = ()
     piping: PipingSection | None = None
+    design: DesignSection | None = None
     probe: tuple[ProbeSpec, ...] = ()
     validation: dict = field(default_factory=dict)
     source: str = field(default="<dict>", compare=False)
@@ -377,6 +411,10 @@ class SceneConfig:
             out["basin"] = [dataclasses.asdict(b) for b in self.basin]
         if self.piping is not None:
             out["piping"] = _piping_dict(self.piping)
+        if self.design is not None:
+            out["design"] = _listify(dataclasses.asdict(self.design))
+            if self.design.top is None:
+                del out["design"]["top"]
         if self.probe:
             out["probe"] = [{"name": q.name, "point": list(q.point)} for q in self.probe]
         if self.validation:
@@ -411,6 +449,7 @@ class SceneConfig:
             "thin_wall",
             "basin",
             "piping",
+            "design",
             "probe",
             "validation",
         }
@@ -815,6 +854,7 @@ _TOP_LEVEL = (
     "thin_wall",
     "basin",
     "piping",
+    "design",
     "probe",
     "validation",
 )
@@ -1120,6 +1160,88 @@ def _probes(chk: _Checker, items: list, dim: int) -> tuple[ProbeSpec, ...]:
     return tuple(out)
 
 
+_DESIGN_KEYS: dict[str, _Key] = {
+    "tips": _Key("float", "a pile tip height z [m]"),
+    "sea_x": _Key("float", "a sea-side pile position x [m]"),
+    "harbour_x": _Key("float", "a harbour-side pile position x [m]"),
+    "layouts": _Key("choice", "a pile layout", choices=DESIGN_LAYOUTS),
+    "top": _Key("float", "the piles' top height z [m]"),
+    "level_differences": _Key(
+        "float", "a water-level difference dH [m]", lo=0.0, lo_open=True
+    ),
+    "level_difference": _Key(
+        "float", "the design's water-level difference dH [m]", lo=0.0, lo_open=True
+    ),
+    "target_safety": _Key("float", "the target safety factor [-]", lo=0.0, lo_open=True),
+    "h": _Key("float", "the steady solver's grid spacing h [m]", lo=0.0, lo_open=True),
+    "sph_dx": _Key("float", "the SPH check's particle spacing d [m]", lo=0.0, lo_open=True),
+}
+_DESIGN_LISTS = ("tips", "sea_x", "harbour_x", "layouts", "level_differences")
+
+
+def _design_list(chk: _Checker, value: Any, path: str, spec: _Key) -> tuple:
+    """A list of values of ``spec`` (the [design] ranges), each checked by name."""
+    if not isinstance(value, (list, tuple)):
+        raise chk.fail(
+            path,
+            f"{_fmt(value)} is not allowed: must be a list, each item {spec.doc} "
+            f"({spec.allowed()}), got {type(value).__name__}",
+        )
+    return tuple(chk.value(f"{path}[{i}]", v, spec) for i, v in enumerate(value))
+
+
+def _design(chk: _Checker, raw: Any, dim: int, piping, porous) -> DesignSection:
+    """The ``[design]`` table: tips required, below the top; each layout's positions
+    given; the [piping] exit box and one porous polygon (the steady section) present."""
+    table = chk.table("design", raw)
+    if dim != 2:
+        raise chk.fail("design", "[design] is allowed with dim = 2 only (the steady solver)")
+    chk.unknown_keys("design", table, list(_DESIGN_KEYS))
+    if piping is None or piping.exit_min is None:
+        raise chk.fail(
+            "design",
+            "[design] needs the exit zone: add [piping] with exit_min and exit_max [m]",
+        )
+    if len(porous) != 1 or porous[0].shape != "polygon":
+        raise chk.fail(
+            "design",
+            f"[design] needs one porous polygon (the mound), the scene has {len(porous)} "
+            "[[porous]] material(s)",
+        )
+    if "tips" not in table:
+        raise chk.fail(
+            "design.tips", "missing key 'tips': the pile tip heights z [m], a list of numbers"
+        )
+    values: dict[str, Any] = {}
+    for key, spec in _DESIGN_KEYS.items():
+        if key in table:
+            if key in _DESIGN_LISTS:
+                values[key] = _design_list(chk, table[key], f"design.{key}", spec)
+            else:
+                values[key] = chk.value(f"design.{key}", table[key], spec)
+    design = DesignSection(**values)
+    for key in ("tips", "layouts", "level_differences"):
+        if not getattr(design, key):
+            raise chk.fail(f"design.{key}", f"[] is not allowed: give at least one {key} value")
+    for layout in design.layouts:
+        for side in ("sea", "harbour"):
+            if layout in (side, "both") and not getattr(design, f"{side}_x"):
+                raise chk.fail(
+                    f"design.{side}_x",
+                    f"missing: the layout {layout!r} needs at least one {side}-side pile "
+                    f"position x [m]; give {side}_x or drop {layout!r} from design.layouts",
+                )
+    top = design.top if design.top is not None else max(z for _, z in porous[0].vertices)
+    for i, tip in enumerate(design.tips):
+        if not tip < top:
+            raise chk.fail(
+                f"design.tips[{i}]",
+                f"{tip!r} is not allowed: a pile tip height z [m] must lie below the piles' "
+                f"top z = {top!r} (design.top, default the mound's crest)",
+            )
+    return design
+
+
 def _objects(chk: _Checker, raw: dict, name: str) -> list:
     items = raw.get(name, [])
     if isinstance(items, dict):  # [fluid] written instead of [[fluid]]: accept one table
@@ -1238,6 +1360,7 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         _basin(chk, t, f"basin[{i}]", dim) for i, t in enumerate(_objects(chk, raw, "basin"))
     )
     piping = _piping(chk, raw["piping"], dim, scene.t_end) if "piping" in raw else None
+    design = _design(chk, raw["design"], dim, piping, porous) if "design" in raw else None
     probe = _probes(chk, _objects(chk, raw, "probe"), dim)
 
     validation = {}
@@ -1255,6 +1378,7 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         thin_wall=thin_wall,
         basin=basin,
         piping=piping,
+        design=design,
         probe=probe,
         validation=validation,
         source=source,
@@ -1287,6 +1411,7 @@ __all__ = [
     "ThinWallSpec",
     "BasinSpec",
     "PipingSection",
+    "DesignSection",
     "ProbeSpec",
     "parse_config",
     "load_config",
