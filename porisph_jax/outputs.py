@@ -76,8 +76,7 @@ class FrameOutputs:
         self._nf = scene.facts.n_fluid
         self._dim = scene.facts.dim
         self._columns = surface_profile.columns(cfg, scene.particles.x)
-        centres = self._columns.centres
-        self._centres = centres
+        self._centres = self._columns.centres
         axes = _AXES[self._dim][:-1]
         self._profile = io.CsvSeries(
             self.out_dir / PROFILE_FILE, ("t", "step", *axes, "eta"), after_step=restart_step
