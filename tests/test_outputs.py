@@ -38,6 +38,7 @@ def still_run(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.integration  # a full job (compiles the step)
 def test_probes_in_a_still_tank_read_the_hydrostatic_pressure(still_run):
     out, summary = still_run
     assert summary["output"]["probes"] == outputs.PROBES_FILE
@@ -52,6 +53,7 @@ def test_probes_in_a_still_tank_read_the_hydrostatic_pressure(still_run):
         assert series[f"{name}_porosity"][-1] == pytest.approx(1.0)
 
 
+@pytest.mark.integration  # a full job (compiles the step)
 def test_the_profile_of_a_still_tank_is_its_level(still_run):
     out, summary = still_run
     assert summary["output"]["surface_profile"] == outputs.PROFILE_FILE
