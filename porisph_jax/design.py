@@ -21,8 +21,9 @@ refined (as h^-0.65 on this section) while the mean converges
 
 For each geometry the critical level difference dH_c (mean |i| = i_c) is found by the
 secant method on dH (the mean grows nearly in proportion to dH: two or three batched
-solves). :func:`gradients` gives d(mean |i|)/d(dH, alpha, beta) by forward-mode
-differentiation through the Picard iteration. The chosen design is the least total pile
+solves). :func:`gradients` gives d(mean |i|)/d(dH, alpha, beta, z_tip) by forward-mode
+differentiation through the Picard iteration, the tip through a partly open face
+(:func:`closure`). The chosen design is the least total pile
 length whose F is at least
 ``target_safety`` at ``level_difference`` (ties: the larger F).
 
@@ -223,14 +224,38 @@ def cuts_of(study: Study, geoms) -> np.ndarray:
         raise ConfigError(study.cfg.source, "design", f"a pile: {err}") from None
 
 
-def stencil_with(p: Problem, cut_e, dh) -> seepage.Stencil:
-    """The stencil of one design: the piles close the faces ``cut_e`` crosses (both sides
-    of each), the faces to the higher water hold low + dH."""
-    none = jnp.zeros_like(cut_e)
-    cut = jnp.stack([cut_e, seepage.shift(cut_e, seepage.W), none, none])
+def pile_columns(study: Study, geom: Geometry) -> np.ndarray:
+    """(nx,) bool: the columns of east faces the geometry's piles cross (at any height)."""
+    full = dataclasses.replace(geom, tip=study.section.floor)
+    return cuts_of(study, [full])[0].any(axis=0)
+
+
+def closure(columns, zc, tip, top, h):
+    """(nz, nx) the closed fraction of each east face in ``columns`` (nx,) by piles from
+    ``tip`` to ``top`` [m]: the part of the face [z_c - h/2, z_c + h/2] they cover over
+    h (rows z_c (nz,)). 0 or 1 on every face when tip and top lie on grid faces (then the
+    cuts of ``seepage.pile_cuts``); in between a partly open face, continuous in tip."""
+    lo = jnp.maximum(tip, zc - 0.5 * h)
+    hi = jnp.minimum(top, zc + 0.5 * h)
+    covered = jnp.clip((hi - lo) / h, 0.0, 1.0)
+    snap = seepage._SNAP  # round-off off a whole face: closed (or open) exactly
+    covered = jnp.where(covered > 1.0 - snap, 1.0, jnp.where(covered < snap, 0.0, covered))
+    return jnp.where(columns[None, :], covered[:, None], 0.0)
+
+
+def stencil_with(p: Problem, closed_e, dh) -> seepage.Stencil:
+    """The stencil of one design: the piles close the fraction ``closed_e`` (nz, nx) of
+    each east face (bool cuts: wholly) and the same west face of the next cell (the
+    face's open fraction scales its transmissibility); the faces to the higher water
+    hold low + dH."""
     st = p.base
+    c = jnp.asarray(closed_e, st.level.dtype)
+    none = jnp.zeros_like(c)
+    closed = jnp.stack([c, seepage.shift(c, seepage.W), none, none])
     level = jnp.where(p.high, p.low + dh, st.level)
-    return seepage.Stencil(st.active, st.link & ~cut, st.wet & ~cut, level)
+    return seepage.Stencil(
+        st.active, jnp.where(st.link, 1.0 - closed, 0.0), st.wet & (closed < 1.0), level
+    )
 
 
 @_pytree
@@ -247,10 +272,11 @@ class Measures:
     cg_iterations: Array
 
 
-def measures(p: Problem, cut_e, dh, alpha, beta, h, g, tol=TOL, cg_rtol=CG_RTOL) -> Measures:
-    """The steady solve (``seepage.picard``) of one design and its exit-zone measures
-    (module doc); differentiable in dh, alpha and beta (forward mode)."""
-    st = stencil_with(p, cut_e, dh)
+def measures(p: Problem, closed_e, dh, alpha, beta, h, g, tol=TOL, cg_rtol=CG_RTOL) -> Measures:
+    """The steady solve (``seepage.picard``) of one design (``stencil_with``) and its
+    exit-zone measures (module doc); differentiable in dh, alpha, beta and a float
+    ``closed_e`` (forward mode)."""
+    st = stencil_with(p, closed_e, dh)
     a, b = alpha * p.ca, beta * p.cb
     phi, (n, change, its, _, _) = seepage.picard(
         st, h, a, b, g, tol, 1.0, cg_rtol, MAX_PICARD, CG_MAXITER
@@ -329,18 +355,25 @@ def critical_levels(study: Study, cuts, known, batch=None) -> tuple[np.ndarray, 
 
 
 def gradients(study: Study, geom: Geometry, dh: float, tol=TOL, cg_rtol=CG_RTOL) -> dict:
-    """d(exit-zone mean |i|) / d(dH [m], alpha, beta) of one design by forward-mode
-    differentiation through the Picard iteration (and its CG solves), with the mean."""
-    p, cut = study.problem, jnp.asarray(cuts_of(study, [geom])[0])
-    h, g = study.grid.h, study.section.g
+    """d(exit-zone mean |i|) / d(dH [m], alpha, beta, and the tip height z_tip [m] of a
+    geometry with piles) of one design by forward-mode differentiation through the
+    Picard iteration (and its CG solves), with the mean. The tip enters through
+    :func:`closure` (a partly open face): the mean is smooth in z_tip inside a cell and
+    has a kink where the tip crosses a grid face, so differentiate at a tip inside one."""
+    p, h, g = study.problem, study.grid.h, study.section.g
+    columns = jnp.asarray(pile_columns(study, geom) if geom.xs else np.zeros(study.grid.nx, bool))
+    zc = jnp.asarray(study.grid.z)
 
     def mean(theta):
-        return measures(p, cut, *theta, h, g, tol, cg_rtol).mean_abs
+        closed = closure(columns, zc, theta[3], geom.top, h)
+        return measures(p, closed, theta[0], theta[1], theta[2], h, g, tol, cg_rtol).mean_abs
 
-    theta = jnp.array([dh, study.alpha, study.beta], jnp.float64)
+    tip = geom.tip if geom.tip is not None else geom.top
+    theta = jnp.array([dh, study.alpha, study.beta, tip], jnp.float64)
     value, jac = xla_options.jit(lambda t: (mean(t), jax.jacfwd(mean)(t)))(theta)
-    names = ("dH", "alpha", "beta")
-    return {"mean_abs": float(value), **dict(zip(names, map(float, jac), strict=True))}
+    names = ("dH", "alpha", "beta", "tip")[: 4 if geom.xs else 3]
+    slopes = dict(zip(names, map(float, jac[: len(names)]), strict=True))
+    return {"mean_abs": float(value), **slopes}
 
 
 # --------------------------------------------------------------------------- the study

@@ -241,9 +241,10 @@ def make_grid(section: Section, h: float) -> Grid:
 class Stencil:
     """The faces of every cell, (nz, nx) and (4, nz, nx) arrays (order E, W, N, S).
 
-    active: unknown cells; link: the face joins two active cells (not crossed by a pile);
-    wet: the face joins an active cell to open water (Dirichlet); level: the head of
-    that open water [m] (0 elsewhere).
+    active: unknown cells; link: the face joins two active cells (not crossed by a pile;
+    bool, or the open fraction in [0, 1] of a face a pile crosses in part, which scales
+    its transmissibility: ``design.closure``); wet: the face joins an active cell to
+    open water (Dirichlet); level: the head of that open water [m] (0 elsewhere).
     """
 
     active: Array
@@ -366,9 +367,10 @@ def cell_gradient(phi, st: Stencil, h):
 
 def transmissibilities(k, st: Stencil):
     """Face coefficients (4, nz, nx) [m/s]: harmonic mean 2 K_P K_N / (K_P + K_N) between
-    active cells, 2 K_P to open water (half the distance), 0 elsewhere."""
+    active cells (times the open fraction of a partly closed face), 2 K_P to open water
+    (half the distance), 0 elsewhere."""
     kn = neighbours(k)
-    t_cell = jnp.where(st.link, 2.0 * k * kn / jnp.where(st.link, k + kn, 1.0), 0.0)
+    t_cell = jnp.where(st.link, st.link * 2.0 * k * kn / jnp.where(st.link, k + kn, 1.0), 0.0)
     t_water = jnp.where(st.wet, 2.0 * k, 0.0)
     return t_cell, t_water
 

@@ -14,6 +14,7 @@
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import jax
@@ -91,27 +92,47 @@ def test_batched_designs_match_the_single_solver(study, result):
 
 def test_gradients_match_central_differences(study):
     """AD (forward mode through Picard and CG) against central differences, step 1e-4
-    relative, both at tight tolerances (float64)."""
-    geom = design.Geometry("harbour", None, 0.17, 0.31, 0.43)
+    relative, both at tight tolerances (float64); the tip height z_tip inside a cell
+    (a partly open face)."""
+    geom = design.Geometry("harbour", None, 0.17, 0.305, 0.43)  # faces at 0.30, 0.32
     tight = {"tol": 1e-12, "cg_rtol": 1e-14}
     ad = design.gradients(study, geom, 0.1, **tight)
-    cut = design.cuts_of(study, [geom])[0]
-    p, h, g = study.problem, study.grid.h, study.section.g
-    theta = np.array([0.1, study.alpha, study.beta])
+    columns = design.pile_columns(study, geom)
+    p, h, g, zc = study.problem, study.grid.h, study.section.g, study.grid.z
+    theta = np.array([0.1, study.alpha, study.beta, geom.tip])
     steps = 1e-4 * theta
     thetas = np.concatenate([theta + np.diag(steps), theta - np.diag(steps), theta[None]])
 
     @jax.jit
     @jax.vmap
     def mean(t):
-        return design.measures(p, cut, t[0], t[1], t[2], h, g, **tight).mean_abs
+        closed = design.closure(columns, zc, t[3], 0.43, h)
+        return design.measures(p, closed, t[0], t[1], t[2], h, g, **tight).mean_abs
 
     f = np.asarray(mean(thetas))
-    assert ad["mean_abs"] == pytest.approx(f[6], rel=1e-12)
-    fd = (f[:3] - f[3:6]) / (2.0 * steps)
-    for k, name in enumerate(("dH", "alpha", "beta")):
+    assert ad["mean_abs"] == pytest.approx(f[8], rel=1e-12)
+    fd = (f[:4] - f[4:8]) / (2.0 * steps)
+    for k, name in enumerate(("dH", "alpha", "beta", "tip")):
         assert ad[name] == pytest.approx(fd[k], rel=1e-4), name
     assert ad["dH"] > 0.0  # a larger level difference drives a larger exit gradient
+    assert ad["tip"] > 0.0  # a higher tip (a shorter pile) too
+
+
+def test_closure_is_the_pile_cut_for_tips_on_grid_faces(cfg):
+    """closure() closes the faces pile_cuts closes, wholly, for tips and top on grid
+    faces (h = 10 mm), and a face in part for a tip inside a cell."""
+    study = design.make_study(cfg, 0.01)
+    base = np.asarray(study.problem.base.link)
+    zc = study.grid.z
+    for tip in (0.30, 0.26, 0.20):
+        geom = design.Geometry("both", 0.01, 0.17, tip, 0.43)
+        closed = design.closure(design.pile_columns(study, geom), zc, tip, 0.43, study.grid.h)
+        cut = design.cuts_of(study, [geom])[0]
+        a = np.asarray(design.stencil_with(study.problem, closed, 0.1).link)
+        b = np.asarray(design.stencil_with(study.problem, cut, 0.1).link)
+        np.testing.assert_array_equal(a[base], b[base])
+    half = design.closure(np.array([True]), np.array([0.31]), 0.305, 0.43, 0.02)
+    assert float(half[0, 0]) == pytest.approx(0.75)
 
 
 def test_critical_level_brings_the_exit_mean_to_i_c(study, result):
@@ -231,3 +252,19 @@ def test_design_table_round_trips():
     assert design.levels_of(cfg.design) == (0.05, 0.1, 0.15)
     assert len(design.geometries(cfg.design, 0.43)) == 1 + 7 * (2 + 2 + 4)
     assert not math.isnan(assessment.section_from_config(cfg).critical_gradient())
+
+
+@pytest.mark.integration
+def test_notebook_runs(tmp_path, monkeypatch):
+    """The notebook top to bottom at h = 20 mm on a small design grid."""
+    pytest.importorskip("nbclient")
+    from test_notebooks import _outputs, _run_notebook
+
+    monkeypatch.setenv("PORISPH_NB_DESIGN_H", "0.02")
+    monkeypatch.setenv("PORISPH_NB_DESIGN_SMALL", "1")
+    nb = _run_notebook(ROOT / "notebooks" / "sheet_pile_design.ipynb", tmp_path, monkeypatch)
+    images, text = _outputs(nb)
+    assert len(images) >= 3, "the notebook drew fewer than three figures"
+    assert "chosen: harbour pile(s)" in text
+    ad, fd = re.search(r"AD ([-0-9.e]+), central difference ([-0-9.e]+)", text).groups()
+    assert float(ad) == pytest.approx(float(fd), rel=1e-3)
