@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 
 BAR = 24  # characters of the bar
-LOG_PERCENT = 5  # a log line per this much of the run [%]
+LOG_PERCENT = 1  # a log line per this much of the run [%]
 
 
 class Progress:

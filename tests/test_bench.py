@@ -29,6 +29,7 @@ def _readme(tmp_path):
     return readme
 
 
+@pytest.mark.integration
 def test_bench_command_writes_records_table_and_plot(tmp_path):
     results, docs, readme = tmp_path / "results.json", tmp_path / "docs", _readme(tmp_path)
     argv = ["bench", "hydrostatic", "--dx", "0.05", "--dtype", "float32", "--t-end", "0.05"]
@@ -64,6 +65,7 @@ def test_merge_replaces_the_same_case_d_and_dtype():
     assert [(r["dx"], r["v"]) for r in merged] == [(0.02, 2), (0.01, 1)]
 
 
+@pytest.mark.integration
 def test_gpu_script_runs_the_3d_scene_at_tiny_size(tmp_path):
     out = tmp_path / "gpu.json"
     env = dict(

@@ -13,6 +13,7 @@ from porisph_jax.cases import config_path
 from porisph_jax.config import load_config
 
 
+@pytest.mark.integration
 def test_porisph_run_without_config_runs_caisson_case1(tmp_path):
     out = tmp_path / "run"
     code = cli.main(["run", "--t-end", "0.05", "--out", str(out), "--quiet"])
@@ -72,6 +73,7 @@ def test_channel_length_does_not_change_the_gauge_heads(tmp_path):
     assert diff.max() < 2e-3, diff
 
 
+@pytest.mark.integration
 def test_float32_caisson_job_runs_its_float64_steady_solver(tmp_path):
     # a fresh process (x64 off, as for a user): the float32 SPH run and the float64
     # steady solver of the same job (job.enable_dtype), without a traceback

@@ -260,6 +260,7 @@ def test_observation_file_round_trip(tmp_path):
     assert back.series == obs.series and back.parameters == obs.parameters
 
 
+@pytest.mark.integration
 def test_cli_calibrate(tmp_path, capsys):
     """``porisph calibrate CONFIG OBS`` on the bundled column at d = 40 mm (a twin)."""
     cfg_path = cases.config_path("forchheimer_column")

@@ -124,6 +124,7 @@ def test_checkpoint_round_trip_keeps_every_field(tmp_path, scene, half):
     assert not list(tmp_path.glob("*.tmp"))  # written through a temporary file
 
 
+@pytest.mark.integration
 def test_job_restart_continues_the_output_series(tmp_path, cfg, full):
     out = tmp_path / "run"
     first = job.run_config(cfg.replace(t_end=N_STEPS // 2 * DT), out, progress=False)
@@ -245,6 +246,7 @@ def test_failure_carries_the_last_good_state_into_a_checkpoint(tmp_path, scene, 
         assert np.array_equal(getattr(restored.particles, name), getattr(half.particles, name))
 
 
+@pytest.mark.integration
 def test_cli_run_that_fails_saves_a_loadable_checkpoint(tmp_path, capsys, monkeypatch):
     # 30 m/s: the CFL number passes 1 in the first step; the last good state is step 0.
     # The a-priori time-step check (tests/test_timestep.py) would refuse this scene
@@ -268,6 +270,7 @@ def test_cli_run_that_fails_saves_a_loadable_checkpoint(tmp_path, capsys, monkey
     np.testing.assert_array_equal(carry.particles.u, fast.particles.u)
 
 
+@pytest.mark.integration
 def test_particles_leaving_the_domain_are_counted(tmp_path, monkeypatch):
     # a lone particle shot up at 10 m/s out of a tank without a lid: it leaves the
     # neighbour box (top 8 cm above the rim) after about 11 steps (the a-priori

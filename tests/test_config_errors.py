@@ -608,6 +608,7 @@ def test_cli_exit_code_2_without_traceback(text, phrases, tmp_path, capsys, no_s
     assert not out.exists()  # refused before any output
 
 
+@pytest.mark.integration
 def test_cli_subprocess(tmp_path):
     bad = tmp_path / "BAD.toml"
     bad.write_text(BASE_TOML.replace("dx = 0.02", "dxx = 0.02"))

@@ -39,6 +39,7 @@ def still_run(tmp_path_factory):
 
 
 @pytest.mark.integration  # a full job (compiles the step)
+@pytest.mark.integration
 def test_probes_in_a_still_tank_read_the_hydrostatic_pressure(still_run):
     out, summary = still_run
     assert summary["output"]["probes"] == outputs.PROBES_FILE
@@ -54,6 +55,7 @@ def test_probes_in_a_still_tank_read_the_hydrostatic_pressure(still_run):
 
 
 @pytest.mark.integration  # a full job (compiles the step)
+@pytest.mark.integration
 def test_the_profile_of_a_still_tank_is_its_level(still_run):
     out, summary = still_run
     assert summary["output"]["surface_profile"] == outputs.PROFILE_FILE

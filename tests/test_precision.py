@@ -5,6 +5,7 @@ traced array must stay float32 (no silent promotion), with the same physics.
 """
 
 import numpy as np
+import pytest
 
 from porisph_jax import simulate
 from porisph_jax.config import parse_config
@@ -48,8 +49,6 @@ def test_float32_matches_float64_on_a_tank_at_rest():
 
 
 def test_float32_raises_a_cg_tolerance_it_cannot_reach_and_says_so():
-    import pytest
-
     from porisph_jax.job import F32_CG_RTOL, reachable_cg_rtol
 
     tight = _tank("float32").override({"numerics.cg_rtol": 1e-8})
@@ -60,11 +59,10 @@ def test_float32_raises_a_cg_tolerance_it_cannot_reach_and_says_so():
     assert reachable_cg_rtol(loose) is loose and reachable_cg_rtol(f64) is f64
 
 
+@pytest.mark.integration
 def test_a_float32_job_records_the_cg_tolerance_it_used(tmp_path):
     """``porisph run`` of a float32 scene with the default cg_rtol = 1e-8: the summary
     says 1e-5 was used, and CG reached it."""
-    import pytest
-
     from porisph_jax import job
 
     cfg = _tank("float32").override({"numerics.cg_rtol": 1e-8, "scene.t_end": 0.004})

@@ -22,9 +22,13 @@ def test_a_log_gets_one_whole_line_per_step_of_LOG_PERCENT():
     text = _run(io.StringIO())
     lines = text.splitlines()
     assert "\r" not in text and text.endswith("\n")
-    assert len(lines) == 100 // LOG_PERCENT + 1  # the first chunk, 5 %, 10 %, ..., 100 %
+    assert len(lines) == 100 // LOG_PERCENT + 1  # the first chunk, then every LOG_PERCENT
     assert lines[0].split() == ["0%", "t", "=", "0.0050", "s", "[1/200", "steps]"]
-    assert lines[1].split() == ["5%", "t", "=", "0.0500", "s", "[10/200", "steps]"]
+    k = 2 * LOG_PERCENT  # 200 chunks: 2 per percent
+    assert lines[1].split() == [f"{LOG_PERCENT}%", "t", "=", f"{k / 200:.4f}", "s"] + [
+        f"[{k}/200",
+        "steps]",
+    ]
     assert lines[-1].startswith("  100%  t = 1.0000 s")
 
 

@@ -54,6 +54,7 @@ def cli_sweep(config, sets, t_end, out) -> list[dict]:
     return list(csv.DictReader(open(out / "sweep.csv")))
 
 
+@pytest.mark.integration
 def test_cli_sweep_traced_and_layout(tmp_path, capsys):
     """Traced (vmapped) and layout (sequential) keys together: 2 x 2 variants."""
     out = tmp_path / "sw"
@@ -88,6 +89,7 @@ def test_cli_sweep_bad_key(tmp_path, capsys):
     assert "physics.nu" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_sweep_of_a_caisson_runs_each_level_as_a_job(tmp_path):
     """A scene with basins runs every variant as the job does (basins, gauges, piping,
     the steady solver): one job folder and one sweep summary per variant, the combined
