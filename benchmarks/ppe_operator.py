@@ -50,7 +50,7 @@ def scene_system(scene) -> ppe.System:
     vol_all = scene.particles.mass / scene.params.rho
     eps = jnp.ones((f.n_fluid,), x.dtype)
     surface = free_surface.detect(
-        vol_all, pairs, eps, f, free_surface.surface_geometry(vol_all, pairs)
+        vol_all, pairs, eps, f, free_surface.surface_geometry(vol_all, pairs), scene.boundary
     )
     return ppe.build_system(
         vol_all[: f.n_fluid], vol_all, pairs, ~surface, pairs.j < f.n_fluid, scene.params.beta_n

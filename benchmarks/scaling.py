@@ -16,8 +16,8 @@ particles at the defaults; dt scaled with d). At each size, after a warm-up chun
   breaks down to NaN and stops early, so t(k2) need not exceed t(k1).)
 - ``cg_iters``: median CG iterations per step of the timed chunks.
 
-``--coarse-cell N`` runs with ``numerics.coarse_cell = N`` (the two-level CG
-preconditioner of ``porisph_jax.ppe``; 0, the default, is Jacobi only).
+``--coarse-cell N`` runs with coarse cells of N d instead of the scheme's (the two-level CG
+preconditioner of ``porisph_jax.ppe``; 0 is Jacobi only).
 
 Slopes are least-squares fits of log(time) on log(N) (N = all SPH particles) and of
 log(CG iterations) on log(1/d). The 2-core machine is shared: the sizes are timed one
@@ -70,9 +70,13 @@ def fixed_cg(scene, k: int):
     return dataclasses.replace(scene, facts=facts, params=params)
 
 
-def measure(cfg, dx: float, steps: int, repeats: int, k: int) -> dict:
+def measure(cfg, dx: float, steps: int, repeats: int, k: int, coarse_cell=None) -> dict:
     cfg = job.with_resolution(cfg, dx)
     scene = build_scene(cfg)
+    if coarse_cell is not None:  # the scheme's choice replaced, to compare
+        scene = dataclasses.replace(
+            scene, facts=dataclasses.replace(scene.facts, coarse_cell=coarse_cell)
+        )
     f = scene.facts
     nbrs = neighbors.neighbor_fn(f).allocate(
         neighbors.union_positions(scene.particles.x, scene.boundary, f)
@@ -101,15 +105,16 @@ def main():
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--k", type=int, default=10, help="the fixed CG iteration count")
-    ap.add_argument("--coarse-cell", type=int, default=0, help="numerics.coarse_cell")
+    ap.add_argument(
+        "--coarse-cell", type=int, help="coarse CG cells in d (default: the scheme's choice)"
+    )
     ap.add_argument("--json", default="benchmarks/results/scaling_2d.json")
     args = ap.parse_args()
     cfg = cases.in_dtype(cases.load_case("hydrostatic"), args.dtype)
-    cfg = cfg.override({"numerics.coarse_cell": args.coarse_cell})
     job.enable_dtype(cfg)
     rows = []
     for dx in args.dx:
-        rows.append(measure(cfg, dx, args.steps, args.repeats, args.k))
+        rows.append(measure(cfg, dx, args.steps, args.repeats, args.k, args.coarse_cell))
         print(json.dumps(rows[-1]), flush=True)
     n = [r["n_particles"] for r in rows]
     out = {

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from porisph_jax import io, piping, seepage
+from porisph_jax import io, kernels, piping, seepage
 from porisph_jax.config import SceneConfig
 from porisph_jax.geometry import Box
 
@@ -99,6 +99,35 @@ def gauge_comparison(sph: np.ndarray, steady: np.ndarray) -> dict:
     return {"rms": float(np.sqrt(np.mean(diff**2))), "max": float(np.max(np.abs(diff)))}
 
 
+def gradient_field(px, i_vec, i_c, steady, support: float) -> dict:
+    """The SPH hydraulic gradient on the markers against the steady solver's (§9):
+    ``rms``: RMS over the markers of |i|_SPH - |i|_steady, the steady value that of the
+    grid cell holding the marker; ``above_sph`` / ``above_steady``: markers where |i| >
+    i_c by each solver; ``stray_above``: SPH markers above i_c farther than one kernel
+    support from every steady cell above i_c (piping shown where the steady solver has
+    none)."""
+    g = steady.grid
+    ix = np.clip(np.floor((px[:, 0] - g.x0) / g.h).astype(int), 0, g.nx - 1)
+    iz = np.clip(np.floor((px[:, 1] - g.z0) / g.h).astype(int), 0, g.nz - 1)
+    ref = np.asarray(steady.gradient_norm)[iz, ix]
+    mag = np.linalg.norm(np.asarray(i_vec), axis=1)
+    ok = np.isfinite(ref) & np.isfinite(mag)
+    above = mag > i_c
+    cells = np.asarray(steady.gradient_norm) > float(np.min(i_c))
+    centres = g.centres()[cells & np.isfinite(np.asarray(steady.gradient_norm))]
+    stray = 0
+    for point in px[above & ok]:
+        near = centres.size and np.min(np.linalg.norm(centres - point, axis=1)) <= support
+        stray += 0 if near else 1
+    return {
+        "rms": float(np.sqrt(np.mean((mag[ok] - ref[ok]) ** 2))),
+        "markers": int(ok.sum()),
+        "above_sph": int(np.sum(above & ok)),
+        "above_steady": int(np.sum((ref > i_c) & ok)),
+        "stray_above": int(stray),
+    }
+
+
 def _zone_summary(points, i_vec, zone, i_c: float):
     return piping.exit_zone_summary(points, i_vec, zone, i_c).verdict()
 
@@ -146,6 +175,9 @@ def assess(cfg: SceneConfig, scene, recorder, out_dir: str | Path) -> dict:
         },
         "i_c": float(np.min(i_c)),
         "markers_above_i_c": int(np.sum(mag > i_c)),
+        "gradient_field": gradient_field(
+            px, grad, i_c, steady, kernels.SUPPORT * scene.facts.h
+        ),
     }
     zone = exit_zone(cfg)
     if zone is not None:

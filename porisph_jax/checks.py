@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from porisph_jax import kernels
+from porisph_jax import kernels, scheme
 from porisph_jax.config import ConfigError, SceneConfig, ThinWallSpec
 
 TANK_LOSS_MAX = 0.02  # fraction of a fluid object a tank may swallow (lattice round-off)
@@ -38,7 +38,6 @@ _TOL = 1e-6  # relative to dx, for extents and bounds
 # L within 0.6 %; at 1.5 dx they are 1.3 % and 13 % off
 STRETCH_MAX = 1.25
 MOMENT_MIN = 0.5  # the pore water's lattice moment c below which the kernel is refused
-MOMENT_SUGGEST = 0.9  # ... and the c that the suggested numerics.h_over_d reaches
 
 # object lists whose extent must lie inside [domain]
 OBJECT_LISTS = ("fluid", "wall", "porous", "thin_wall")
@@ -254,59 +253,46 @@ def basins_open_water(cfg: SceneConfig) -> list[str]:
     return []
 
 
-def pore_moment(eps0: float, h_over_d: float, dim: int) -> float:
-    """c of the pore water's lattice, spacing d / eps0^(1/D), for hk = h_over_d d
-    (``kernels.lattice_moment_at``, in units d = 1)."""
-    spacing = eps0 ** (-1.0 / dim)
-    return float(kernels.lattice_moment_at(np.asarray(spacing), h_over_d, dim, 1.0))
-
-
 def kernel_reach(cfg: SceneConfig) -> list[str]:
     """Every material's pore water keeps enough neighbours in the kernel's support.
 
     Fluid inside a material lies at the spacing d / eps0^(1/D) (2.24 d at eps0 = 0.2 in
     2D): with hk = 1.2 d its diagonal neighbours leave the support 2.4 d and the lattice
-    moment c of L = c I falls to 0.08 (0.67 at eps0 = 0.35, 0.65 at 0.2 in 3D). The
-    gradient divided by c then amplifies noise twelvefold, and the porous column at
-    eps0 = 0.2 blew up (CFL 17 at step 1078, measured). Below c = :data:`MOMENT_MIN` the
-    config is refused, below :data:`MOMENT_SUGGEST` it warns, each with the smallest
-    ``numerics.h_over_d`` (steps of 0.1) that gives c >= :data:`MOMENT_SUGGEST`
-    (:func:`suggested_h_over_d`).
+    moment c of L = c I falls to 0.08. The gradient divided by c then amplifies noise
+    twelvefold (the porous column at eps0 = 0.2 blows up). The "porisph" scheme widens
+    the kernel for the smallest eps0 (``scheme.h_over_d``); the thesis' hk = 1.2 d is
+    refused below c = :data:`MOMENT_MIN` and warned about below
+    ``scheme.MOMENT_TARGET``, as is a material too sparse for the widest kernel.
     """
-    dim, hd = cfg.scene.dim, float(cfg.numerics.h_over_d)
+    dim, hd = cfg.scene.dim, scheme.h_over_d(cfg)
     warnings = []
     for i, material in enumerate(cfg.porous):
         eps0 = material.eps0
-        c = pore_moment(eps0, hd, dim)
-        if c >= MOMENT_SUGGEST:
+        c = scheme.pore_moment(eps0, hd, dim)
+        if c >= scheme.MOMENT_TARGET:
             continue
         spacing = eps0 ** (-1.0 / dim)
-        fit = suggested_h_over_d(eps0, dim, hd)
-        c_fit = pore_moment(eps0, fit, dim)
+        where = f"with hk = {hd:g} dx (numerics.scheme = {cfg.numerics.scheme!r})"
+        fix = (
+            'use numerics.scheme = "porisph", which widens the kernel, or raise eps0'
+            if cfg.numerics.scheme == "thesis"
+            else "raise eps0 (the kernel is at its widest)"
+        )
         if c >= MOMENT_MIN:
             warnings.append(
                 f"porous[{i}]: eps0 = {eps0:g} lays the pore water at {spacing:.3g} dx, "
-                f"where the SPH gradient is {c:.2f} of its value with numerics.h_over_d = "
-                f"{hd:g}; numerics.h_over_d = {fit:g} gives {c_fit:.2f}"
+                f"where the SPH gradient is {c:.2f} of its value {where}; {fix}"
             )
             continue
         raise ConfigError(
             cfg.source,
             f"porous[{i}].eps0",
-            f"{eps0:g} with numerics.h_over_d = {hd:g} is not allowed: the pore water lies "
-            f"at the spacing dx / eps0^(1/{dim}) = {spacing:.3g} dx, where the kernel's "
-            f"support {kernels.SUPPORT * hd:.3g} dx holds so few neighbours that the SPH "
-            f"gradient is {c:.2f} of its value (at least {MOMENT_MIN} is needed): set "
-            f"numerics.h_over_d = {fit:g} (a wider kernel, c = {c_fit:.2f}) or raise eps0",
+            f"{eps0:g} is not allowed {where}: the pore water lies at the spacing "
+            f"dx / eps0^(1/{dim}) = {spacing:.3g} dx, where the kernel's support "
+            f"{kernels.SUPPORT * hd:.3g} dx holds so few neighbours that the SPH gradient "
+            f"is {c:.2f} of its value (at least {MOMENT_MIN} is needed): {fix}",
         )
     return warnings
-
-
-def suggested_h_over_d(eps0: float, dim: int, h_over_d: float = 1.2) -> float:
-    """The smallest hk / d above ``h_over_d``, in steps of 0.1 up to 2.5, whose pore
-    lattice moment c reaches :data:`MOMENT_SUGGEST` (2.5 if none does)."""
-    wider = [k / 10 for k in range(round(10 * h_over_d) + 1, 26)]
-    return next((w for w in wider if pore_moment(eps0, w, dim) >= MOMENT_SUGGEST), 2.5)
 
 
 CONFIG_CHECKS = (

@@ -12,14 +12,9 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
     [numerics]    alpha_r = 0.01, beta_n = 0.015, cg_rtol = 1e-8, cg_maxiter = 1000,
                   skin = 0.5 [dx], chunk = 50, free_surface = true, periodic = false,
                   marker_refine = 2 (porous markers per dx per axis),
-                  adaptive_dt = false, cfl = 0.2, density_correction = true,
-                  surface_pressure = "surface" (or "particle", the thesis' P = 0),
-                  pressure_gradient = "lattice" (or "renormalised" | "shifted" |
-                  "interface" | "interface_shifted": L^-1, porous),
-                  ppe_form = "thesis" (or "consistent"),
-                  surface_relaxation = "off" (or "compressed"),
-                  surface_wall_cover = "particles" (or "behind"),
-                  mixed_relaxation = "off" (or "initial" | "fill": consistent PPE, porous)
+                  adaptive_dt = false, cfl = 0.2,
+                  scheme = "porisph" (or "thesis": the seed thesis' method as written,
+                  for comparison; :mod:`porisph_jax.scheme`)
     [domain]      min, max [m]  (optional; required when periodic)
     [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
     [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
@@ -138,38 +133,9 @@ class NumericsSection:
     dx along each axis (markers at spacing dx / marker_refine, see ``scene``);
     adaptive_dt: recompute dt between chunks from the measured speed
     (:mod:`porisph_jax.timestep`); cfl: the Courant number C_cfl of the time-step bound
-    dt <= C_cfl hk / U_max; density_correction: the mass and density correction of
-    METHOD.md §3 (T3.12-T3.17; false: the uncorrected forms T2.38-T2.46, which differ
-    only where porosities differ, so it has no effect without porous media);
-    surface_pressure: where the free-surface condition P = 0 holds: "surface" (half a
-    particle spacing outside the free-surface particles, ``step.surface_dirichlet``) or
-    "particle" (at the free-surface particles, as in the thesis); pressure_gradient: in
-    porous scenes the SPH pressure gradient divided by the lattice moment c
-    ("lattice"), renormalised by the row's L_i^-1 ("renormalised",
-    ``step.renormalised_pressure_gradient``), or the minimum-pressure form renormalised
-    ("shifted", ``operators.gradient_shifted``), or by where the row's support lies
-    ("interface", ``step.interface_pressure_gradient``), or the minimum-pressure form
-    renormalised except in open water on one lattice, where the symmetric form of a
-    scene without porous media acts ("interface_shifted"); no effect without porous
-    media; ppe_form: the PPE of §5 as written ("thesis") or div(k grad P) with the body
-    force carried in the pairs ("consistent", ``ppe.consistent_source``), exact at rest
-    for any particle arrangement and porosity field;
-    coarse_cell: the CG preconditioner's coarse cells in units of dx (0: Jacobi only;
-    N: Jacobi plus a coarse-grid correction on cells of N dx, ``ppe.with_coarse``);
-    h_over_d: the smoothing length hk in units of dx (1.2, the thesis' value, in 2D;
-    :data:`H_OVER_D_3D` in 3D; a material of low eps0 needs more,
-    ``checks.kernel_reach``); surface_relaxation: the
-    rows with a free-surface particle in their support drop the density-invariance
-    term ("off", ``ppe.source``) or keep it where their kernel sum is above s0, where
-    the cut support cannot be the reason ("compressed", ``ppe.relaxed_rows``);
-    mixed_relaxation: with ppe_form = "consistent", the rows whose support mixes
-    lattices drop the density-invariance term ("off") or keep it, aimed at the kernel
-    sum each particle had in the initial fill ("initial", ``step.initial_kernel_sum``),
-    or keep it so only in the rows that mixed lattices in the fill ("fill");
-    surface_wall_cover: which wall particles cover a particle in the free-surface scan
-    (§7): every one in the cone or disc ("particles", the thesis) or only those whose
-    wall's surface the scan point lies behind ("behind",
-    ``free_surface.behind_walls``)."""
+    dt <= C_cfl hk / U_max; scheme: the numerical method, "porisph" (this code's) or
+    "thesis" (the seed thesis' as written, for comparison), :mod:`porisph_jax.scheme`,
+    which also derives the kernel width and the CG's coarse cells from the scene."""
 
     alpha_r: float = 0.01
     beta_n: float = 0.015
@@ -182,15 +148,7 @@ class NumericsSection:
     marker_refine: int = 2
     adaptive_dt: bool = False
     cfl: float = 0.2
-    density_correction: bool = True
-    surface_pressure: str = "surface"
-    pressure_gradient: str = "lattice"
-    ppe_form: str = "thesis"
-    coarse_cell: int = 0
-    h_over_d: float = 1.2
-    surface_relaxation: str = "off"
-    mixed_relaxation: str = "off"
-    surface_wall_cover: str = "particles"
+    scheme: str = "porisph"
 
 
 @dataclass(frozen=True)
@@ -727,13 +685,6 @@ _PHYSICS_KEYS: dict[str, _Key] = {
     "cs": _Key("float", "the Smagorinsky constant Cs [-]", lo=0.0),
     "cm": _Key("float", "the added-mass coefficient CM [-]", lo=0.0),
 }
-# [beyond the thesis] The default hk / d of a 3-D scene. With the thesis' 1.2 the water
-# next to the side walls of a still 3-D tank starts to move within 0.1 s and the speed
-# grows about e-fold every 0.05 s (an upward sheet in the second layer from each wall,
-# downward at the vertical edges): `hydrostatic_3d` at d = 20 mm ends 1 s with its
-# surface 5.3 mm low and 0.15 m/s. At 1.3 the same tank ends within 0.42 mm
-# (docs/kernel_width.md, "3-D"; tests/test_step.py). 2-D scenes keep 1.2.
-H_OVER_D_3D = 1.3
 
 _NUMERICS_KEYS: dict[str, _Key] = {
     "alpha_r": _Key("float", "the PPE relaxation alpha_r [-]", lo=0.0),
@@ -749,36 +700,20 @@ _NUMERICS_KEYS: dict[str, _Key] = {
     "marker_refine": _Key("int", "the porous markers per dx per axis", ints=(1, 2, 3, 4)),
     "adaptive_dt": _Key("bool", "the adaptive time step on/off"),
     "cfl": _Key("float", "the Courant number C_cfl [-]", lo=0.0, lo_open=True, hi=1.0),
-    "density_correction": _Key("bool", "the mass and density correction (§3) on/off"),
-    "surface_pressure": _Key(
-        "choice", "where P = 0 at a free surface", choices=("surface", "particle")
-    ),
-    "pressure_gradient": _Key(
-        "choice",
-        "the porous scenes' pressure-gradient correction",
-        choices=("lattice", "renormalised", "shifted", "interface", "interface_shifted"),
-    ),
-    "ppe_form": _Key("choice", "the PPE discretisation", choices=("thesis", "consistent")),
-    "coarse_cell": _Key(
-        "int", "the CG coarse-grid cell [in units of dx; 0: Jacobi only]", lo=0, hi=64
-    ),
-    "h_over_d": _Key("float", "the smoothing length hk [in units of dx]", lo=1.0, hi=2.5),
-    "surface_relaxation": _Key(
-        "choice",
-        "the density-invariance term next to a free surface",
-        choices=("off", "compressed"),
-    ),
-    "mixed_relaxation": _Key(
-        "choice",
-        "the density-invariance term where lattices mix (consistent PPE)",
-        choices=("off", "initial", "fill"),
-    ),
-    "surface_wall_cover": _Key(
-        "choice",
-        "the wall particles that cover a particle in the free-surface scan",
-        choices=("particles", "behind"),
-    ),
+    "scheme": _Key("choice", "the numerical scheme", choices=("porisph", "thesis")),
 }
+# keys the scheme sets (:mod:`porisph_jax.scheme`): refused with the reason, not as unknown
+SCHEME_SET_KEYS = (
+    "density_correction",
+    "surface_pressure",
+    "pressure_gradient",
+    "ppe_form",
+    "coarse_cell",
+    "h_over_d",
+    "surface_relaxation",
+    "mixed_relaxation",
+    "surface_wall_cover",
+)
 _BOX_KEY = {
     "min": _Key("vector", "the lower corner [m]"),
     "max": _Key("vector", "the upper corner [m]"),
@@ -1293,15 +1228,15 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         dim,
         {"gravity": tuple([0.0] * (dim - 1) + [-9.81])},
     )
-    numerics = _section(
-        chk,
-        raw,
-        "numerics",
-        _NUMERICS_KEYS,
-        NumericsSection,
-        None,
-        {"h_over_d": H_OVER_D_3D} if dim == 3 else None,
-    )
+    for key in SCHEME_SET_KEYS:
+        if key in raw.get("numerics", {}):
+            raise chk.fail(
+                f"numerics.{key}",
+                "is not a setting: the numerical scheme sets it, from the scene where it "
+                'depends on it (porisph_jax.scheme); remove the key (numerics.scheme = '
+                '"porisph", the default, or "thesis" chooses the method)',
+            )
+    numerics = _section(chk, raw, "numerics", _NUMERICS_KEYS, NumericsSection, None)
 
     domain = None
     if "domain" in raw:
@@ -1326,14 +1261,6 @@ def parse_config(raw: Mapping[str, Any], source: str = "<dict>") -> SceneConfig:
         _thin_wall(chk, t, f"thin_wall[{i}]", dim)
         for i, t in enumerate(_objects(chk, raw, "thin_wall"))
     )
-
-    if numerics.mixed_relaxation != "off" and numerics.ppe_form != "consistent":
-        raise chk.fail(
-            "numerics.mixed_relaxation",
-            f"{numerics.mixed_relaxation!r} is not allowed with numerics.ppe_form = "
-            f"{numerics.ppe_form!r}: only the consistent PPE leaves the mixed rows' "
-            'relaxation out; set ppe_form = "consistent" or mixed_relaxation = "off"',
-        )
 
     if numerics.periodic:
         if thin_wall:

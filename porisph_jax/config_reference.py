@@ -58,19 +58,6 @@ _SHAPE_KEYS: dict[str, dict[Any, tuple[str, ...]]] = {
     "porous": C._POROUS_KEYS,
     "thin_wall": {f"dim = {d}": keys for d, keys in C._THIN_KEYS.items()},
 }
-# [numerics] keys that select the method's variants: the scheme sets them, a user
-# studying the method may change them; listed apart from the user settings
-_METHOD_SWITCHES = (
-    "surface_pressure",
-    "pressure_gradient",
-    "ppe_form",
-    "surface_relaxation",
-    "mixed_relaxation",
-    "surface_wall_cover",
-    "h_over_d",
-    "density_correction",
-)
-
 # defaults that parse_config derives from the source rather than takes from the dataclass
 _DEFAULT_NOTES = {
     ("scene", "name"): "the file's name without .toml",
@@ -85,8 +72,8 @@ _INTRO = {
     "(see the guide, *Time step*).",
     "physics": "The fluid and the closures of METHOD's momentum equation (docs/method.md, "
     "section 1).",
-    "numerics": "The solver's settings. The method's own variants are chosen as a "
-    "whole (docs/method.md, *The scheme*), not key by key.",
+    "numerics": "The solver's settings. The method is chosen as a whole by `scheme` "
+    "(docs/numerics.md); the kernel width and the CG's coarse cells follow from the scene.",
     "domain": "Optional bounding box; required when numerics.periodic = true (then it is "
     "the periodic box, and no [[wall]] or [[thin_wall]] is allowed).",
     "fluid": "Initial water: one table per region (at least one). A polygon is 2D only.",
@@ -271,18 +258,7 @@ def reference() -> str:
         out += ["", _heading(name, cls), "", _intro(name, cls)]
         if not keys:
             continue
-        user = {k: v for k, v in keys.items() if name != "numerics" or k not in _METHOD_SWITCHES}
-        switches = {k: v for k, v in keys.items() if k not in user}
-        out += ["", *_table(name, user, defaults, cls)]
-        if switches:
-            out += [
-                "",
-                "Method switches: the scheme's own choices between the method's variants "
-                "(docs/method.md). They are not user settings; change them only to study "
-                "the method.",
-                "",
-                *_table(name, switches, defaults, cls),
-            ]
+        out += ["", *_table(name, keys, defaults, cls)]
     return "\n".join(out) + "\n"
 
 

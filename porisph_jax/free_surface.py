@@ -5,8 +5,8 @@ lambda <= 0.20 free surface, lambda > 0.75 interior, in between the umbrella sca
 i is on the surface unless a neighbour lies in the cone of half-angle pi/4 around the
 outward normal (|x_j - x_i| < sqrt(2) H_i) or in the scan disc |x_j - T| < H_i beyond it,
 with T = x_i + H_i n_i and H_i = hk / eps_i^(1/D) (1.2 d / eps_i^(1/D) in the thesis).
-With ``numerics.surface_wall_cover = "behind"`` a wall particle covers only where T lies
-behind its wall's surface (:func:`behind_walls`).
+With ``SceneFacts.surface_wall_cover = "behind"`` (the scheme's) a wall particle covers
+only where T lies behind its wall's surface (:func:`behind_walls`).
 """
 
 from __future__ import annotations

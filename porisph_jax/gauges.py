@@ -8,14 +8,22 @@
   gauge near the caisson base) does not bias it by rho g times the offset.
 * On the porous markers (fixed points filling the material, §2): the hydraulic gradient
   ``i_i = grad Piezo_i`` of every fluid particle by the renormalised difference form
-  (``operators.gradient_renormalised``; wall and thin-wall particles take part with the
-  pressure their virtual markers gave them), Shepard-interpolated to the markers (T5.4),
+  (``operators.gradient_renormalised`` over the fluid neighbours, below),
+  Shepard-interpolated to the markers (T5.4),
   and likewise the head and the Darcy velocity. Markers see the fluid on their own side
   of a thin wall only, as the gauges do: the head jumps across a sheet pile, and a
   marker beside one took the other side's heads into its mean (Case 2 at d = 10 mm,
   five frames: 327 of 17,716 markers changed by more than 1 mm, up to 19 mm next to the
   harbour pile; the exit-zone mean |i| 0.0861 -> 0.0863). The porosity sums of §2 still
   ignore thin walls (a pile does not change the material around it).
+* [beyond the thesis] The gradient sums over fluid neighbours only. A wall particle's
+  output pressure (``boundary.wall_pressure``) counts the part of its marker's support
+  that the fluid does not fill as air at P = 0; under a porous mound the pore lattice
+  fills less of the floor markers' support than open water (their kernel sums 3 % short
+  on average, 23 % at worst at d = 20 mm), so the floor's wall heads read ~15 mm low
+  and a head gradient through them points up out of the floor (|i| 0.4 where the steady
+  solver has 0.06 in the caisson's floor band). L_i^-1 over the fluid pairs is exact for
+  a linear head on a one-sided support, as at a material's surface.
 * [beyond the thesis] One-sided at a material's surface: a fluid particle is inside a
   material where its material fraction chi >= 1/2 (``porosity.material_fraction``);
   its gradient sums over the particles on its own side only (a boundary particle is on
@@ -158,7 +166,7 @@ def make_probe(scene: Scene, points, datum: float):
         if facts.porous:
             pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
             inside = inside_material(x, nbrs, boundary, facts, vol_f)
-            pairs = neighbors.restrict(pairs, same_side(inside, pairs, nf))
+            pairs = neighbors.restrict(pairs, same_side(inside, pairs, nf) & (pairs.j < nf))
             grad = operators.gradient_renormalised(head_all[:nf], head_all, vol_all, pairs)
             pore_water = jnp.where(inside[:nf], vol_f, 0.0)
 

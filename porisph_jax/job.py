@@ -148,6 +148,8 @@ def stats_summary(result: simulate.RunResult, scene) -> dict:
         "cg_residual_max": float(np.max(st["cg_residual"])),
         "max_div_max": float(np.max(st["max_div"])),
         "volume_drift": float(abs(vol[-1] - vol[0]) / vol[0]),
+        "density_error_mean": float(np.mean(st["density_error"])),
+        "density_error_max": float(np.max(st["density_error_max"])),
         "max_speed": float(np.max(st["max_speed"])),
         "cfl_max": float(np.max(st["cfl"])),
         "neighbour_rebuilds": result.rebuilds,

@@ -5,20 +5,9 @@ suffixed ``_all`` are indexed by neighbour (length n_particles); ``_rows`` by ro
 ``vol_all`` are the particle volumes V_j = m_j / rho_hat_j; under the correction the
 neighbour's mass enters only as V_j rho_hat_i, so every sum below weighs by V_j.
 Padded pairs carry zero weights, so no sum needs a mask.
-
-Without the correction (``SceneFacts.density_correction`` False) the thesis' plain forms
-T2.38-T2.46 apply. With rho_hat = eps rho_w and m_j = V_j rho_hat_j, each is the
-corrected sum with V_j reweighted by the density ratio r_ij = rho_hat_j / rho_hat_i:
-r_ij in the divergence (T2.38) and the density (T2.46), (1 + r_ij) / 2 in the Laplacian
-(T2.39) and the strain rate (T2.41), nuE_i + r_ij nuE_j in the viscous term (T2.40),
-P_j / r_ij + r_ij P_i in the gradient (T2.43). ``uncorrected_pairs`` folds the first
-two into the pair kernels so the same operators serve both; r_ij = 1 wherever the
-porosities of i and j agree, i.e. everywhere in open water.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import jax.numpy as jnp
 
@@ -39,24 +28,6 @@ def safe_norm(v):
 def gather(values_all, pairs):
     """Neighbour values a_j, shape (R, K, ...)."""
     return values_all[pairs.j]
-
-
-def density_ratio(eps_rows, eps_all, pairs):
-    """r_ij = rho_hat_j / rho_hat_i = eps_j / eps_i, shape (R, K) (boundary eps = 1)."""
-    return gather(eps_all, pairs) / eps_rows[:, None]
-
-
-def uncorrected_pairs(pairs, ratio):
-    """Pairs whose kernels carry the uncorrected weights: W and grad W times r_ij (T2.38,
-    T2.46), F times (1 + r_ij) / 2 (T2.39, T2.41). For ``divergence``, ``kernel_sum``,
-    ``laplacian``, ``strain_rate_sq`` and the PPE assembly only (not the gradient, the
-    viscous term, nor the geometric sums of §7)."""
-    return dataclasses.replace(
-        pairs,
-        w=pairs.w * ratio,
-        gw=pairs.gw * ratio[..., None],
-        f=pairs.f * 0.5 * (1.0 + ratio),
-    )
 
 
 def divergence(u_rows, u_all, vol_all, pairs):
@@ -89,15 +60,6 @@ def gradient_symmetric(p_rows, p_all, vol_all, pairs, p_pairs=None):
     """
     p_j = gather(p_all, pairs) if p_pairs is None else p_pairs
     coef = gather(vol_all, pairs) * (p_j + p_rows[:, None])
-    return jnp.sum(coef[..., None] * pairs.gw, axis=1)
-
-
-def gradient_uncorrected(p_rows, p_all, vol_all, pairs, ratio, p_pairs=None):
-    """<grad P>_i = rho_hat_i sum_j m_j (P_j / rho_hat_j^2 + P_i / rho_hat_i^2) grad W_ij
-    = sum_j V_j (P_j / r_ij + r_ij P_i) grad W_ij, shape (R, D) (T2.43, no correction).
-    ``p_pairs`` as in :func:`gradient_symmetric`."""
-    p_j = gather(p_all, pairs) if p_pairs is None else p_pairs
-    coef = gather(vol_all, pairs) * (p_j / ratio + ratio * p_rows[:, None])
     return jnp.sum(coef[..., None] * pairs.gw, axis=1)
 
 

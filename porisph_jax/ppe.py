@@ -21,7 +21,7 @@ algorithm and stopping rule (|r| <= rtol |b|, Jacobi preconditioner, warm start)
 out to return them, wrapped like JAX's in ``lax.custom_linear_solve(symmetric=True)`` so
 that derivatives are implicit (one more solve), not unrolled iterations.
 
-[beyond the thesis] ``numerics.coarse_cell = N`` adds a coarse-grid correction to the
+[beyond the thesis] Coarse cells of N d (``scheme.coarse_cell``) add a coarse-grid correction to the
 Jacobi preconditioner (``with_coarse``): the interior rows are aggregated into square
 cells of N d, and B r = D^-1 r + Z (Z^T M Z)^-1 Z^T r, Z the (R, nc) 0/1 aggregation
 (additive two-level Schwarz, e.g. Toselli & Widlund 2005, ch. 3). Jacobi removes the
@@ -84,7 +84,7 @@ def _fluid_neighbours(values_rows, is_fluid_nbr, pairs, fill):
 
 
 def pair_mobility(k_rows, is_fluid_nbr, pairs):
-    """(R, K) k_ij of the variable-coefficient PPE (``numerics.ppe_form = "consistent"``):
+    """(R, K) k_ij of the variable-coefficient PPE (``SceneFacts.ppe_form = "consistent"``):
     the harmonic mean 2 k_i k_j / (k_i + k_j) of the rows' mobilities k = eps / Cr' for
     fluid pairs (symmetric, so M stays symmetric), k_i for boundary pairs."""
     k_j = _fluid_neighbours(k_rows, is_fluid_nbr, pairs, 1.0)
@@ -94,7 +94,7 @@ def pair_mobility(k_rows, is_fluid_nbr, pairs):
 
 def force_term(vol_all, pairs, is_fluid_nbr, kpair, f_rows, rho):
     """sum_{j fluid} 2 V_j F_ij k_ij rho f_ij . (x_i - x_j), f_ij = (f_i + f_j) / 2, (R,):
-    the known body-force part of the consistent PPE (``numerics.ppe_form``)."""
+    the known body-force part of the consistent PPE (``SceneFacts.ppe_form``)."""
     f_j = _fluid_neighbours(f_rows, is_fluid_nbr, pairs, 0.0)
     carry = jnp.sum(0.5 * (f_rows[:, None, :] + f_j) * pairs.rij, axis=-1)
     term = 2.0 * operators.gather(vol_all, pairs) * pairs.f * kpair * rho * carry
@@ -254,7 +254,7 @@ def relaxed_rows(interior, near_surface, ksum, ksum_ref, mode: str):
 
 
 def consistent_source(div_dyn, ksum, eps, rho, alpha_r, dt, ksum_ref, relax):
-    """Right-hand side of the consistent PPE (``numerics.ppe_form = "consistent"``), (R,):
+    """Right-hand side of the consistent PPE (``SceneFacts.ppe_form = "consistent"``), (R,):
 
         rho/dt <div UD'> + alpha_r rho_hat (s0 - sum_j V_j W_ij) / dt^2
 

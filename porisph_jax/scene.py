@@ -14,7 +14,7 @@ end. The rules (see also METHOD.md Notation and §6):
   dropped; points of a later fluid object closer than d/2 to one of an earlier object
   are merged (kept once, with the earlier object's velocity).
 * Walls, three layers deep (``wall_layers``: ceil(2 hk / d) for a kernel wider than
-  1.5 d, ``numerics.h_over_d``): the global-lattice points inside each solid within 3 d of
+  1.5 d, ``scheme.h_over_d``): the global-lattice points inside each solid within 3 d of
   its fluid-facing surface (a Tank: its square-cornered shell of thickness 3 d, corner
   regions included), each with the exact ``normal`` (solid → fluid) and ``dist`` of
   :mod:`porisph_jax.geometry`, so that the virtual marker ``x + dist * normal`` lies on
@@ -95,7 +95,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-from porisph_jax import basins, checks, geometry, kernels, marker_grid, neighbors, timestep
+from porisph_jax import basins, checks, geometry, kernels, marker_grid, neighbors, scheme, timestep
 from porisph_jax import boundary as bc
 from porisph_jax import step as sph_step
 from porisph_jax.config import ConfigError, FluidSpec, SceneConfig
@@ -118,12 +118,11 @@ ON_FACE = 0.25  # a box's lattice points nearer its surface than this many d are
 
 def wall_layers(h_over_d: float) -> int:
     """Wall depth in spacings d: three (the thesis), or enough to fill the support
-    2 hk of a wider kernel (``numerics.h_over_d``)."""
+    2 hk of a wider kernel (``scheme.h_over_d``)."""
     return max(WALL_LAYERS, math.ceil(kernels.SUPPORT * h_over_d - 1e-9))
 
 
 MARGIN = 4  # free space around the particles in the neighbour box, in spacings
-MAX_COARSE_CELLS = 4096  # cells of the CG preconditioner's coarse grid (numerics.coarse_cell)
 _CHUNK = 1 << 17  # points per geometry query (bounds the (n, faces, D) temporaries)
 _LATTICE_TOL = 1e-9  # relative to d: inclusive lattice bounds and distance thresholds
 
@@ -379,7 +378,7 @@ def porous_markers(cfg: SceneConfig, origin, walls) -> tuple[np.ndarray, ...]:
     if not xs or not sum(len(x) for x in xs):
         return np.zeros((0, dim)), np.zeros(0, np.int32), np.zeros(0)
     porous = np.concatenate(xs)
-    support = kernels.SUPPORT * cfg.numerics.h_over_d * d
+    support = kernels.SUPPORT * scheme.h_over_d(cfg) * d
     solid = wall_markers(walls, porous, spacing, support, origin)
     return (
         np.concatenate([porous, solid]),
@@ -549,7 +548,7 @@ def thin_walls_numpy(cfg: SceneConfig, owner: np.ndarray) -> ThinWalls:
     """The thin walls of ``cfg`` as a numpy :class:`ThinWalls` (set-up, float64), each
     :func:`embedded` in the wall solids it ends in."""
     solids = [w.geometry() for w in cfg.wall]
-    layers = wall_layers(cfg.numerics.h_over_d)
+    layers = wall_layers(scheme.h_over_d(cfg))
     walls = [embedded(t.geometry(), solids, cfg.scene.dx, layers) for t in cfg.thin_wall]
     dim = cfg.scene.dim
     if not walls:
@@ -591,7 +590,7 @@ def thin_wet_sums(cfg: SceneConfig, ps: ParticleSet, x_surface, wet, h: float):
     """
     d, dim = cfg.scene.dx, cfg.scene.dim
     offsets, weights = _quadrature(dim, h, 4 if dim == 2 else 3, d)
-    weights = weights * kernels.lattice_sum(dim, cfg.numerics.h_over_d)
+    weights = weights * kernels.lattice_sum(dim, scheme.h_over_d(cfg))
     thins = [t.geometry() for t in cfg.thin_wall]
     walls_np = thin_walls_numpy(cfg, ps.thin_owner)
     solids = [w.geometry() for w in cfg.wall]
@@ -650,7 +649,7 @@ def generate(cfg: SceneConfig) -> tuple[ParticleSet, SceneNotes]:
 
     messages.extend(checks.check_config(cfg))
     walls = [w.geometry() for w in cfg.wall]
-    layers = wall_layers(cfg.numerics.h_over_d)
+    layers = wall_layers(scheme.h_over_d(cfg))
     wall_data = [wall_points(shape, d, origin, layers) for shape in walls]
     thins = [t.geometry() for t in cfg.thin_wall]
     n_at_thin = 0
@@ -794,51 +793,33 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         lo, hi = ps.x.min(axis=0), ps.x.max(axis=0)
         origin = lo - MARGIN * d
         box = (hi - lo) + 2 * MARGIN * d
-    facts = SceneFacts(
+    method = scheme.of(cfg)
+    porous, walls = len(ps.porous_x) > 0, ps.n_wall > 0
+    box = tuple(float(v) for v in box)
+    return SceneFacts(
         dim=cfg.scene.dim,
         n_fluid=ps.n_fluid,
         n_wall=ps.n_wall,
         n_thin=ps.n_thin,
         dx=float(d),
-        box=tuple(float(v) for v in box),
+        box=box,
         origin=tuple(float(v) for v in origin),
         periodic=cfg.numerics.periodic,
         free_surface=cfg.numerics.free_surface,
         turbulence=cfg.physics.turbulence,
-        porous=len(ps.porous_x) > 0,
+        porous=porous,
         n_porous=len(ps.porous_x),
-        density_correction=bool(cfg.numerics.density_correction),
-        surface_offset=cfg.numerics.surface_pressure == "surface",
-        pressure_gradient=cfg.numerics.pressure_gradient,
+        surface_offset=method.surface_offset,
+        pressure_gradient=method.pressure_gradient,
         skin=float(cfg.numerics.skin * d),
         cg_maxiter=int(cfg.numerics.cg_maxiter),
-        coarse_cell=int(cfg.numerics.coarse_cell),
-        ppe_form=cfg.numerics.ppe_form,
-        h_over_d=float(cfg.numerics.h_over_d),
-        surface_relaxation=cfg.numerics.surface_relaxation,
-        mixed_relaxation=cfg.numerics.mixed_relaxation if len(ps.porous_x) > 0 else "off",
-        surface_wall_cover=cfg.numerics.surface_wall_cover if ps.n_wall > 0 else "particles",
+        coarse_cell=scheme.coarse_cell(box, float(d)),
+        ppe_form=method.ppe_form,
+        h_over_d=scheme.h_over_d(cfg),
+        surface_relaxation=method.surface_relaxation,
+        mixed_relaxation=method.mixed_relaxation if porous else "off",
+        surface_wall_cover=method.surface_wall_cover if walls else "particles",
     )
-    n_coarse = facts.n_coarse
-    if n_coarse > MAX_COARSE_CELLS:
-        raise ConfigError(
-            cfg.source,
-            "numerics.coarse_cell",
-            f"{cfg.numerics.coarse_cell} gives {n_coarse} coarse cells over the "
-            f"{' x '.join(f'{b:.3g}' for b in facts.box)} m box (at most "
-            f"{MAX_COARSE_CELLS}: the coarse matrix is factorised densely every step); "
-            f"use a coarse_cell of at least "
-            f"{_min_coarse_cell(facts)}, or 0 (Jacobi only)",
-        )
-    return facts
-
-
-def _min_coarse_cell(facts: SceneFacts) -> int:
-    """The smallest coarse_cell whose grid over the box has at most MAX_COARSE_CELLS cells."""
-    n = 1
-    while dataclasses.replace(facts, coarse_cell=n).n_coarse > MAX_COARSE_CELLS:
-        n += 1
-    return n
 
 
 def materials(cfg: SceneConfig) -> Materials:

@@ -50,8 +50,8 @@ class SceneFacts:
       dim: spatial dimension D (2 or 3).
       n_fluid, n_wall, n_thin: particle counts per kind (see module docstring).
       dx: initial particle spacing d [m].
-      h_over_d: the smoothing length hk in units of d (``numerics.h_over_d``; 1.2, the
-        thesis' value, unless a low porosity needs a wider kernel, ``checks``).
+      h_over_d: the smoothing length hk in units of d (``scheme.h_over_d``: 1.2 in 2-D,
+        1.3 in 3-D, wider where a low porosity needs it).
       box: size of the neighbour-search box per dimension [m]; the neighbour search
         sees ``x - origin``, which lies in [0, box) for every particle at the start
         (with a margin); the periodic length if ``periodic``.
@@ -63,26 +63,18 @@ class SceneFacts:
       n_thin: thin-wall particles (METHOD.md §8); ``thin`` (n_thin > 0) traces the
         visibility rule, a scene without thin walls compiles none of it.
       n_porous: number of porous markers (``PorousMarkers``); > 0 exactly when porous.
-      density_correction: the mass and density correction of §3 (T3.12-T3.17); False
-        traces the uncorrected forms T2.38-T2.46 (only in porous scenes: without
-        porous media both are the same sums).
+      The scheme's choices (``porisph_jax.scheme``, set from ``numerics.scheme``):
       surface_offset: the free-surface Dirichlet value is the hydrostatic pressure half a
-        spacing below the surface (``step.surface_dirichlet``); False: P = 0 (thesis).
-      pressure_gradient: the pressure gradient of porous scenes: "lattice" (the
-        symmetric form divided by the lattice moment c), "renormalised" (the symmetric
-        form times L_i^-1, ``step.renormalised_pressure_gradient``) or "shifted" (the
-        minimum-pressure form ``operators.gradient_shifted`` times L_i^-1) or
-        "interface" (by the row's support, ``step.interface_pressure_gradient``) or
-        "interface_shifted" (the symmetric form in open water on one lattice, the
-        shifted one elsewhere).
+        spacing below the surface (``free_surface.dirichlet_value``); False: P = 0.
+      pressure_gradient: the pressure gradient of porous scenes: "plain" (the
+        symmetric form T2.43) or "interface_shifted" (``step.pressure_gradient``).
       ppe_form: "thesis" (§5 as written) or "consistent" (``ppe.consistent_source``).
       surface_relaxation: "off" (no density-invariance term in the rows with a
         free-surface particle in their support, ``ppe.source``) or "compressed" (those
         rows keep it where their kernel sum exceeds s0).
-      mixed_relaxation: "off" (with ppe_form "consistent", no density-invariance term
-        in the rows whose support mixes lattices), "initial" (those rows aim it at
-        ``Boundary.relax_target``, ``step.initial_kernel_sum``) or "fill" (only those
-        that mixed in the fill do).
+      mixed_relaxation: with ppe_form "consistent", the rows whose support mixes
+        lattices drop the density-invariance term ("off") or, where they mixed in the
+        fill, aim it at ``Boundary.relax_target`` ("fill", ``step.initial_kernel_sum``).
       surface_wall_cover: "particles" (every wall particle in the free-surface scan's
         cone or disc covers, the thesis) or "behind" (only those whose wall surface the
         scan point lies behind, ``free_surface.behind_walls``).
@@ -104,9 +96,8 @@ class SceneFacts:
     turbulence: bool = True
     porous: bool = False
     n_porous: int = 0
-    density_correction: bool = True
     surface_offset: bool = True
-    pressure_gradient: str = "lattice"
+    pressure_gradient: str = "plain"
     skin: float = 0.0
     cg_maxiter: int = 1000
     coarse_cell: int = 0
@@ -266,11 +257,10 @@ class Boundary(_Replace):
     porous: the porous markers (None in a scene without porous materials).
     thin: the thin walls (None in a scene without them); the last n_thin of the Nb
     boundary particles are theirs.
-    relax_target: (n_fluid,) the kernel sum of each fluid particle in the initial fill
-    (``step.initial_kernel_sum``), the density-invariance target of the rows whose
-    support mixes lattices with ``numerics.mixed_relaxation = "initial"``; with "fill"
-    0 in the rows that did not mix in the fill (None with "off"). Fluid data, kept here
-    as fixed data of the scene.
+    relax_target: (n_fluid,) the kernel sum of each fluid particle whose support mixes
+    lattices in the initial fill, 0 for the others (``step.initial_kernel_sum``): the
+    density-invariance target of those rows (None with ``mixed_relaxation = "off"``).
+    Fluid data, kept here as fixed data of the scene.
     """
 
     normal: Array

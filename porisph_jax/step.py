@@ -1,13 +1,22 @@
-"""One projection step of the stabilised ISPH (METHOD.md §4-7), composed from the modules.
+"""One projection step of the stabilised ISPH (METHOD.md §4-7), composed of named stages.
 
 ``make_step(facts)`` returns ``step(particles, nbrs, boundary, params) ->
-(particles, nbrs, StepStats)``. Which terms are traced is decided by the static
-``SceneFacts``: no free-surface code without a free surface, no turbulence code without
+(particles, nbrs, StepStats)``, the composition
+
+    local -> predictor (§4) -> free surface (§7) -> PPE system (§5) -> solve
+          -> wall pressures (§6) -> pressure gradient -> corrector (§4, §6, §8)
+          -> statistics
+
+of the pure stage functions below. The scheme (``porisph_jax.scheme``) is read once,
+from the static ``SceneFacts``, when the step is built, and so is which terms are
+traced: no free-surface code without a free surface, no turbulence code without
 turbulence, no wall code without walls, no porous code without porous media, no
 thin-wall visibility (METHOD.md §8) without thin walls.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -58,17 +67,13 @@ def lattice_references(vol_f, facts: SceneFacts):
     (``kernels.lattice_moment_at``). Without porous media: the constant lattice sum of
     spacing d and c = None (nothing corrected).
 
-    [beyond the thesis] With hk = 1.2 d fixed, fluid inside a material lies at the
-    spacing d / eps0^(1/D), where the kernel sum differs from that of spacing d and the
-    SPH gradient and the matrix L of §7 are short by the factor c (0.93 at eps0 = 0.5,
-    0.77 at 0.4, 0.08 at 0.2 in 2D). Uncorrected, the porous column comes to rest with
-    the piezometric head 0.05 m too high at the floor (the pressure gradient must be 1/c
-    times rho g to hold the water). The pressure gradient of every row is divided by c
-    (the divergence and the Laplacian carry the same factor, so the projection stays
-    consistent). Two variants made the porous column blow up when its wetting front
-    reached the floor: leaving the free-surface rows (whose mirrored gradient is capped
-    at n.L.n = 1/2) uncorrected, and dividing L of the free-surface test by c as well;
-    so the free-surface test keeps the thesis' L.
+    [beyond the thesis] Fluid inside a material lies at the spacing d / eps0^(1/D),
+    where the kernel sum differs from that of spacing d and the SPH gradient and the
+    matrix L of §7 are short by the factor c (0.93 at eps0 = 0.5, 0.77 at 0.4 with
+    hk = 1.2 d in 2-D). With the thesis' plain gradient the porous column comes to
+    rest with its head high at the floor; the scheme's gradient renormalises by L_i^-1
+    and falls back on grad / c where L_i cannot be inverted
+    (:func:`renormalised_pressure_gradient`). The free-surface test keeps the thesis' L.
     """
     if not facts.porous:
         return facts.lattice_sum, None
@@ -84,29 +89,18 @@ DET_MIN = 0.05  # det L_i below this at an interior row (an isolated particle): 
 
 
 def renormalised_pressure_gradient(grad, lmat, moment, interior):
-    """``numerics.pressure_gradient = "renormalised"`` (porous scenes): the interior rows'
-    pressure gradient L_i^-1 grad, L_i = sum_j V_j (x_j - x_i) (x) grad W_ij over all the
-    row's neighbours (fluid, wall, thin wall; ``operators.correction_matrix``); rows at a
-    free surface or with det L_i <= DET_MIN keep grad / c (c: the lattice moment of
-    :func:`lattice_references`). Shape (R, D), or (R, D, m) for m gradients at once.
-    See :func:`surface_moment` for the free-surface rows.
+    """The interior rows' pressure gradient L_i^-1 grad, L_i = sum_j V_j (x_j - x_i) (x)
+    grad W_ij over all the row's neighbours (fluid, wall, thin wall;
+    ``operators.correction_matrix``); rows at a free surface or with det L_i <= DET_MIN
+    keep grad / c (c: the lattice moment of :func:`lattice_references`). Shape (R, D),
+    or (R, D, m) for m gradients at once. See :func:`surface_moment` for the
+    free-surface rows.
 
     [beyond the thesis] The lattice moment c is exact only inside a uniform lattice.
     Where the porous lattice (spacing d / eps0^(1/D)) meets open water or the wall
-    lattice (spacing d), L_i differs from c I by up to tens of per cent (in the
-    caisson's mound at d = 20 mm L_zz / c spans 0.2-1.2 in the transition layer). A
-    mound at rest then holds its water with a biased pressure gradient: the caisson's
-    gauge heads came out 17 mm (RMS) above the steady seepage solver's, 3.5 mm with
-    L_i^-1 and :func:`surface_moment` (d = 20 mm, 0.6 s). Not the default: in the
-    porous column (water falling into a dry layer) it makes the arrival of the wetting
-    front at the floor blow up (det threshold 0.05), or worsens the head (mean 12.3
-    against 9.4 mm, threshold 0.25); the slow seepage of the caisson configs uses it.
-    With ``pressure_gradient = "shifted"`` ``grad`` is the minimum-pressure form
-    (``operators.gradient_shifted``) instead of the symmetric one: the porous column's
-    head comes out right to 1.3 mm on average (d = 10 mm), but the caisson's gauges at
-    d = 10 mm read 7.0 mm RMS from the steady solver's (6.1 mm with the symmetric form),
-    and water landing on fine sand (D50 = 0.1 mm, robustness case) blows up with it
-    (CFL 3.1 at step 338) where the symmetric form stays stable.
+    lattice (spacing d), L_i differs from c I by up to tens of per cent (L_zz / c spans
+    0.2-1.2 in the caisson mound's transition layer at d = 20 mm), and a mound at rest
+    would hold its water with a biased pressure gradient.
     """
     ok = interior & (small_linalg.det(lmat) > DET_MIN)
     solved = small_linalg.solve_where(ok, lmat, grad)  # grad (R, D) or (R, D, m)
@@ -122,7 +116,7 @@ def mixed_lattice(vol_rows, vol_all, pairs):
     whose volume differs from the row's own by more than MIXED_VOLUME (the porous
     lattice, spacing d / eps0^(1/D), meeting open water or the wall lattice, spacing d).
     There the kernel sum differs from the lattice's s0 and sum_j V_j grad W_ij is not
-    zero even with every particle on its initial lattice (``interface_pressure_gradient``,
+    zero even with every particle on its initial lattice (:func:`pressure_gradient`,
     ``ppe.consistent_source``)."""
     v_j = operators.gather(vol_all, pairs)
     off = jnp.abs(v_j / vol_rows[:, None] - 1.0) > MIXED_VOLUME
@@ -130,28 +124,20 @@ def mixed_lattice(vol_rows, vol_all, pairs):
 
 
 def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params, facts):
-    """(n_fluid,) sum_j V_j W_ij of every fluid row in the initial fill (§3, §5):
-    ``Boundary.relax_target`` with ``numerics.mixed_relaxation = "initial"``; with
-    "fill", 0 in the rows whose support does not mix lattices in the fill (they drop the
-    term if they come to mix, as with "off").
+    """(n_fluid,) ``Boundary.relax_target``: sum_j V_j W_ij of the fluid rows whose
+    support mixes lattices in the initial fill (§3, §5), 0 in the others.
 
-    [beyond the thesis] The consistent PPE (``ppe.consistent_source``) leaves the
-    density-invariance term out of the rows whose support mixes lattices
-    (:func:`mixed_lattice`), where the lattice's s0 is not the kernel sum even with every
-    particle in place. Only the minimum-pressure form's weak repulsion then holds their
-    particles apart: at the caisson's toes, where the 34-degree slope meets the floor,
-    the open water beside the mound's pore lattice sinks to within 2 mm of the floor in
-    0.1 s (the fill leaves a void in the toe's tip, thinner than one pore spacing), and
-    from there a jet grows along the floor (1.5-2 m/s; ``docs/porous_interfaces.md``).
-    With this target the mixed rows keep the term, aimed at the kernel sum their
-    particle had in the fill, so the fill at rest gives the same pressure as without it.
-    A particle keeps its target as it moves (the mound's seepage moves its particles by
-    centimetres over a run; a particle the basins move to the sea's surface keeps its
-    own too). With "initial" a row that comes to mix later (a pore particle sliding
-    along a sheet pile, open water reaching the mound) is aimed at a kernel sum of
-    another arrangement, and Case 2's cell between the piles takes pressure jumps of
-    110-190 mm of head; with "fill" such rows drop the term, and both caisson cases run
-    to 3 s without the jet or the jumps (the configs' setting).
+    [beyond the thesis] Where lattices meet, the lattice's s0 is not the kernel sum even
+    with every particle in place, so the consistent PPE (``ppe.consistent_source``)
+    cannot aim those rows' density-invariance term at s0. Dropping the term leaves only
+    the minimum-pressure form's weak repulsion to hold their particles apart: at the
+    caisson's toes, where the slope meets the floor, the open water beside the pore
+    lattice then sinks towards the floor and a jet grows along it. Aimed at the kernel
+    sum each particle had in the fill, the fill at rest gives the same pressure as
+    without the term, and a particle keeps its target as it moves. A row that comes to
+    mix later (a pore particle sliding along a sheet pile) drops the term: aimed at a
+    kernel sum of another arrangement, Case 2's cell between the piles takes pressure
+    jumps of 0.1-0.2 m of head.
     """
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(particles.x, boundary, facts)
@@ -160,46 +146,14 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     eps = scene_medium(particles.x, boundary, params, facts).eps
     vol_f, vol_all = volumes(particles.mass, eps, params.rho, facts)
     ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
-    if facts.mixed_relaxation == "fill":
-        return jnp.where(mixed_lattice(vol_f, vol_all, pairs), ksum, 0.0)
-    return ksum
-
-
-def interface_pressure_gradient(grad_sym, grad_min, lmat, moment, interior, mixed):
-    """``numerics.pressure_gradient = "interface"`` (porous scenes), shape (R, D):
-
-    * rows whose support mixes lattices (``mixed``): L_i^-1 times the minimum-pressure
-      form ``grad_min`` (``operators.gradient_shifted``);
-    * rows inside one porous lattice: L_i^-1 times the symmetric form
-      (:func:`renormalised_pressure_gradient`, as ``"renormalised"``);
-    * rows in open water whose support holds one lattice get the symmetric form
-      ``grad_sym`` as such, the gradient of a scene without porous media (applied in
-      ``make_step``, as for ``"interface_shifted"``).
-
-    [beyond the thesis] On its initial lattice a porous block in still water then holds
-    hydrostatic pressure without moving: the symmetric form's spurious part
-    2 P_i sum_j V_j grad W_ij vanishes on a uniform lattice but not where lattices
-    meet, and there it grows with the depth P_i (with ``"renormalised"`` the block's
-    head settles 7 mm high at d = 20 mm, 25 mm at d = 10 mm, and L_i^-1 amplifies the
-    same part below the free surface of open water: 13 mm low). The minimum-pressure
-    form keeps every pair repulsive (the pure difference form let the caisson's mound
-    blow up) with a spurious part that scales with the pressure change across one
-    support instead. Measured in ``docs/porous_interfaces.md``.
-    """
-    # one solve with both right-hand sides: two concurrent LAPACK calls from XLA's
-    # threads hung a d = 5 mm caisson run (46,841 particles) in a futex wait
-    both = renormalised_pressure_gradient(
-        jnp.stack([grad_sym, grad_min], axis=-1), lmat, moment, interior
-    )
-    return jnp.where(mixed[:, None], both[..., 1], both[..., 0])
+    return jnp.where(mixed_lattice(vol_f, vol_all, pairs), ksum, 0.0)
 
 
 def surface_moment(lmat, moment):
-    """(R,) tr L_i / D: with ``pressure_gradient = "renormalised"`` the divisor of the
-    free-surface rows' difference gradient (instead of c; c where tr L_i / D <=
-    TRACE_MIN, a particle nearly alone). A surface row's support is cut, so tr L / D is
-    about 0.75 where the lattice gives c = 1; without this the caisson's gauges read
-    12 mm (RMS) high with the interior rows renormalised."""
+    """(R,) tr L_i / D: the divisor of the free-surface rows' difference gradient in
+    porous scenes (instead of c; c where tr L_i / D <= TRACE_MIN, a particle nearly
+    alone). A surface row's support is cut, so tr L / D is about 0.75 where the lattice
+    gives c = 1; dividing by c would leave the surface rows' gradient 25 % short."""
     trace = jnp.trace(lmat, axis1=-2, axis2=-1) / lmat.shape[-1]
     return jnp.where(trace > TRACE_MIN, trace, moment)
 
@@ -215,8 +169,351 @@ def water_volume(vol_water, density, deep, x_f, facts: SceneFacts):
     return jnp.sum(jnp.where(neighbors.inside_box(x_f, facts), v, 0.0))
 
 
+# --- the stages ---------------------------------------------------------------------
+
+
+class Local(NamedTuple):
+    """What every stage reads of the particles' neighbourhood this step."""
+
+    x: Array  # (N,) positions, fluid first
+    pairs: neighbors.Pairs  # the fluid rows' pairs
+    mpairs: neighbors.Pairs | None  # the boundary markers' pairs (None without walls)
+    medium: Medium
+    vol_f: Array  # (n_fluid,) V_i = m_i / (eps_i rho_w)
+    vol_all: Array  # (N,) with the boundary particles' m / rho_w
+    eps_all: Array  # (N,) porosity, 1 at the boundary particles
+    is_fluid_nbr: Array  # (R, K) the pair's neighbour is a fluid particle
+
+
+def local(particles, nbrs, boundary, params, facts, medium_fn) -> Local:
+    """The pairs, the medium (§1-2) and the volumes (§3) of the particles."""
+    x = particles.x
+    pairs = neighbors.fluid_pairs(x, nbrs, facts, boundary)
+    medium = (
+        scene_medium(x, boundary, params, facts)
+        if medium_fn is None
+        else medium_fn(x, pairs, facts)
+    )
+    vol_f, vol_all = volumes(particles.mass, medium.eps, params.rho, facts)
+    mpairs = neighbors.marker_pairs(x, boundary, nbrs, facts) if facts.has_walls else None
+    eps_all = _concat(medium.eps, jnp.ones((facts.n_solid,), x.dtype), facts)
+    return Local(x, pairs, mpairs, medium, vol_f, vol_all, eps_all, pairs.j < facts.n_fluid)
+
+
+def with_walls(v_f, loc: Local, boundary, facts, rule=bc.wall_velocity):
+    """Fluid values plus the boundary particles' values from their markers (§6)."""
+    if not facts.has_walls:
+        return v_f
+    v_all = _concat(v_f, _boundary_zeros(facts, v_f, v_f.shape[1:]), facts)
+    return _concat(v_f, rule(v_all, loc.vol_all, loc.mpairs, boundary), facts)
+
+
+class Predicted(NamedTuple):
+    u_all: Array  # (N, D) U^n with the boundary particles' velocities
+    accel: Array  # (n_fluid, D) g + viscous acceleration
+    force: Array  # (n_fluid, D) accel less the drag at U^n (f of §5-6)
+    u_star: Array  # (n_fluid, D) UD*
+    scale_p: Array  # (n_fluid, 1) eps dt / Cr' of the projection
+    cr_p: Array  # (n_fluid,) Cr' = Cr times the implicit drag's damping
+
+
+def predictor(particles, loc: Local, boundary, params, facts) -> Predicted:
+    """§4: UD* = UD^n + (eps dt / Cr) (g + viscous + Smagorinsky), with the drag of
+    §1 taken semi-implicitly (``porosity.implicit_drag_update``); the projection sees
+    the same implicit drag (``porosity.drag_damping``)."""
+    nf, pairs, eps, cr = facts.n_fluid, loc.pairs, loc.medium.eps, loc.medium.cr
+    u_f = particles.u[:nf]
+    u_all = with_walls(u_f, loc, boundary, facts)
+    nu_e = jnp.full((nf,), params.nu, u_f.dtype)
+    if facts.turbulence:
+        u_int = u_all / loc.eps_all[:, None]
+        nu_e = nu_e + eddy_viscosity(u_int[:nf], u_int, loc.vol_all, pairs, params, facts)
+    nu_e = nu_e / eps
+    nu_j = operators.gather(_concat(nu_e, _boundary_zeros(facts, nu_e), facts), pairs)
+    nu_j = jnp.where(loc.is_fluid_nbr, nu_j, nu_e[:, None])
+    visc = operators.viscous(u_f, u_all, nu_e[:, None] + nu_j, loc.vol_all, pairs)
+    accel = params.gravity + visc
+    scale = (eps * params.dt / cr)[:, None]
+    if not facts.porous:
+        return Predicted(u_all, accel, accel, u_f + scale * accel, scale, cr)
+    med = loc.medium
+    speed_d = operators.safe_norm(u_f)
+    force = accel - (med.a + med.b * speed_d)[:, None] * u_f
+    u_star = porosity.implicit_drag_update(u_f, accel, scale[:, 0], med.a, med.b)
+    damping = porosity.drag_damping(scale[:, 0], med.a, med.b, speed_d)
+    return Predicted(u_all, accel, force, u_star, scale / damping[:, None], cr * damping)
+
+
+class Surface(NamedTuple):
+    surface: Array  # (n_fluid,) bool free-surface rows (Dirichlet)
+    geometry: free_surface.SurfaceGeometry | None
+    p_surface: Array  # (n_fluid,) their Dirichlet value
+
+
+def surface_stage(loc: Local, pred: Predicted, boundary, params, facts) -> Surface:
+    """§7: the free-surface rows and their Dirichlet value (0, or the hydrostatic
+    pressure half a spacing below the surface, ``free_surface.dirichlet_value``)."""
+    nf = facts.n_fluid
+    zeros = jnp.zeros((nf,), loc.x.dtype)
+    if not facts.free_surface:
+        return Surface(jnp.zeros((nf,), bool), None, zeros)
+    geometry = free_surface.surface_geometry(loc.vol_all, loc.pairs)
+    surface = free_surface.detect(loc.vol_all, loc.pairs, loc.medium.eps, facts, geometry, boundary)
+    if not facts.surface_offset:
+        return Surface(surface, geometry, zeros)
+    value = free_surface.dirichlet_value(
+        pred.force, geometry.normal, loc.vol_f, params.rho, facts.dim
+    )
+    return Surface(surface, geometry, jnp.where(surface, value, 0.0))
+
+
+class Relaxation(NamedTuple):
+    ksum: Array  # (n_fluid,) sum_j V_j W_ij
+    ksum_ref: Array  # (n_fluid,) the kernel sum each row's density term aims at
+    moment: Array | None  # (n_fluid,) the lattice moment c (porous scenes)
+    relax: Array  # (n_fluid,) bool rows that keep the density-invariance term
+    deep: Array  # (n_fluid,) bool rows whose support no surface or mixed lattice cuts
+    mixed: Array | None  # (n_fluid,) bool rows whose support mixes lattices
+
+
+def relaxation(loc: Local, surf: Surface, boundary, facts) -> Relaxation:
+    """§5: which rows keep the density-invariance term alpha_r (s0 - sum V W) and the s0
+    each aims at (:func:`lattice_references`, :func:`initial_kernel_sum`,
+    ``ppe.relaxed_rows``)."""
+    nf, pairs = facts.n_fluid, loc.pairs
+    ksum_ref, moment = lattice_references(loc.vol_f, facts)
+    ksum = operators.kernel_sum(loc.vol_f, loc.vol_all, pairs, facts)
+    interior = ~surf.surface
+    if facts.free_surface:
+        surf_all = _concat(surf.surface, jnp.zeros((facts.n_solid,), bool), facts)
+        near_surface = jnp.any(pairs.valid & operators.gather(surf_all, pairs), axis=1)
+        relax = ppe.relaxed_rows(interior, near_surface, ksum, ksum_ref, facts.surface_relaxation)
+        deep = interior & ~near_surface
+    else:
+        relax = deep = jnp.ones((nf,), bool)
+    mixed = mixed_lattice(loc.vol_f, loc.vol_all, pairs) if facts.porous else None
+    if facts.porous and facts.ppe_form == "consistent":
+        dropped = mixed  # s0 is not the kernel sum where lattices meet
+        if facts.mixed_relaxation == "fill":  # the fill's own kernel sum, where kept
+            keep = mixed & (boundary.relax_target > 0.0)
+            ksum_ref = jnp.where(keep, boundary.relax_target, ksum_ref)
+            dropped = mixed & ~keep
+        relax, deep = relax & ~dropped, deep & ~dropped
+    return Relaxation(ksum, ksum_ref, moment, relax, deep, mixed)
+
+
+class Walls(NamedTuple):
+    f_marker: Array  # (n_solid, D) the force f at the boundary markers
+    f_marker_all: Array  # (N, D) the same, zeros at the fluid rows
+
+
+def wall_forces(loc: Local, pred: Predicted, facts) -> Walls | None:
+    """§6: the Shepard mean of f at each boundary particle's marker (None without walls)."""
+    if not facts.has_walls:
+        return None
+    f_all = _concat(pred.force, _boundary_zeros(facts, pred.force, pred.force.shape[1:]), facts)
+    f_marker = operators.shepard(f_all, loc.vol_all, loc.mpairs)
+    return Walls(f_marker, _concat(jnp.zeros_like(pred.force), f_marker, facts))
+
+
+def ppe_system(particles, loc: Local, pred: Predicted, surf: Surface, rel: Relaxation,
+               walls: Walls | None, boundary, params, facts):  # fmt: skip
+    """§5: the stabilised PPE's operator and right-hand side, (System, b, p0).
+
+    ``ppe_form = "thesis"``: T2.50 as written (``ppe.source``, ``ppe.neumann_rhs``).
+    ``"consistent"`` [beyond the thesis]: div(k grad P) with k = eps / Cr' and the body
+    force carried in the pairs (``ppe.consistent_source``, ``ppe.force_term``): exact at
+    rest for any particle arrangement and porosity field, so a mound and its basins hold
+    hydrostatic pressure where the thesis' form reads the basins' heads low.
+    """
+    nf, pairs, rho, dt = facts.n_fluid, loc.pairs, params.rho, params.dt
+    eps, p_f = loc.medium.eps, particles.p[:nf]
+    interior = ~surf.surface
+    consistent = facts.ppe_form == "consistent"
+    u_div = pred.u_star - pred.scale_p * pred.accel if consistent else pred.u_star
+
+    def divergence_rule(v, vol, mp, b):
+        return bc.wall_divergence_velocity(v, pred.u_all, vol, mp, b)
+
+    u_div_all = with_walls(u_div, loc, boundary, facts, divergence_rule)
+    div_star = operators.divergence(u_div, u_div_all, loc.vol_all, pairs)
+    if consistent:
+        kpair = ppe.pair_mobility(eps / pred.cr_p, loc.is_fluid_nbr, pairs)
+        src = ppe.consistent_source(
+            div_star, rel.ksum, eps, rho, params.alpha_r, dt, rel.ksum_ref, rel.relax
+        )
+        src = src + ppe.force_term(loc.vol_all, pairs, loc.is_fluid_nbr, kpair, pred.accel, rho)
+    else:
+        kpair = None
+        src = ppe.source(
+            div_star, rel.ksum, pred.cr_p, eps, rho, params.alpha_r, dt, rel.ksum_ref, rel.relax
+        )
+    if walls is not None:
+        lagged = ppe.lagged_beta(p_f, loc.vol_all, pairs, loc.is_fluid_nbr, params.beta_n)
+        if consistent:  # the wall pairs carry the body force exactly: only beta_N is left
+            known = -(eps / pred.cr_p) * lagged
+        else:
+            neumann = ppe.neumann_rhs(loc.vol_all, pairs, loc.is_fluid_nbr, walls.f_marker_all, rho)
+            known = neumann - lagged
+    else:
+        known = jnp.zeros_like(src)
+    singular = not facts.has_walls and not facts.free_surface
+    row_scale = loc.vol_f
+    system = ppe.build_system(
+        row_scale, loc.vol_all, pairs, interior, loc.is_fluid_nbr, params.beta_n, singular, kpair
+    )
+    if facts.coarse_cell and not singular:  # two-level preconditioner (ppe)
+        agg = ppe.aggregates(
+            loc.x[:nf], interior, facts.origin, facts.coarse_size, facts.coarse_shape
+        )
+        system = ppe.with_coarse(system, agg, facts.n_coarse)
+    b = -row_scale * (src - known)
+    if facts.free_surface and facts.surface_offset:
+        b = b + ppe.dirichlet_rhs(
+            row_scale, loc.vol_all, pairs, interior, loc.is_fluid_nbr, surf.p_surface, kpair
+        )
+    b = jnp.where(interior, b, surf.p_surface)
+    return system, b, jnp.where(interior, p_f, surf.p_surface)
+
+
+def solve_pressure(system, b, p0, params, facts):
+    """§5: P^{n+1} by preconditioned CG; (P, (iterations, residual)).
+
+    [beyond the thesis] No tension under a free surface: negative pressures are set to
+    0 (as MPS and most free-surface ISPH codes do). A thin fast film over a wall, whose
+    rows are nearly all Dirichlet, otherwise gets -1e5 Pa and collapses into the wall.
+    Without a free surface the pressure level is arbitrary and nothing is clamped."""
+    p_new, info = ppe.solve(system, b, p0, params.cg_rtol, facts.cg_maxiter)
+    return (jnp.maximum(p_new, 0.0) if facts.free_surface else p_new), info
+
+
+def wall_pressures(particles, p_new, loc: Local, pred: Predicted, walls: Walls | None,
+                   boundary, params, facts):  # fmt: skip
+    """§6: (P_all, U_wall, P_pairs): every particle's pressure (the boundary particles'
+    from their markers, ``boundary.wall_pressure``), the boundary particles' velocity,
+    and the neighbour pressures of the corrector's gradient (the PPE's Neumann values,
+    ``boundary.neumann_pair_pressure``; None without walls)."""
+    nf = facts.n_fluid
+    if walls is None:
+        return p_new, particles.u[nf:], None
+    p_all0 = _concat(p_new, _boundary_zeros(facts, p_new), facts)
+    p_wall = bc.wall_pressure(
+        p_all0, loc.x, walls.f_marker, loc.vol_all, loc.mpairs, boundary, params.rho
+    )
+    p_all = _concat(p_new, p_wall, facts)
+    u_wall = with_walls(pred.u_star, loc, boundary, facts)[nf:]
+    p_pairs = bc.neumann_pair_pressure(
+        p_new, p_all, walls.f_marker_all, loc.pairs, loc.is_fluid_nbr, params.rho
+    )
+    return p_all, u_wall, p_pairs
+
+
+def pressure_gradient(p_new, p_all, p_pairs, loc: Local, surf: Surface, rel: Relaxation, facts):
+    """(n_fluid, D) grad P of the corrector.
+
+    Without porous media, and with the thesis' ``"plain"`` scheme: the symmetric form
+    (T2.43). ``"interface_shifted"`` in porous scenes [beyond the thesis]: the rows in
+    open water whose support holds one lattice keep the symmetric form; elsewhere the
+    minimum-pressure form (``operators.gradient_shifted``) renormalised by L_i^-1
+    (:func:`renormalised_pressure_gradient`). The symmetric form's spurious part
+    2 P_i sum_j V_j grad W_ij vanishes on a uniform lattice but not where lattices
+    meet, where it grows with the depth P_i; the minimum-pressure form keeps every pair
+    repulsive with a spurious part that scales with the pressure change across one
+    support instead. Free-surface rows take the mirrored gradient of §7 (with the
+    surface offset, of the difference form divided by :func:`surface_moment` in the
+    pores).
+    """
+    pairs, vol_all = loc.pairs, loc.vol_all
+    grad_sym = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
+    renormalise = facts.porous and facts.pressure_gradient == "interface_shifted"
+    grad_p = grad_sym
+    if renormalise:
+        plain = (loc.medium.eps >= 1.0) & ~rel.mixed  # open water on one lattice
+        if facts.free_surface:  # the free-surface test's L (same volumes and pairs)
+            lmat = surf.geometry.lmat
+        else:
+            lmat = operators.correction_matrix(vol_all, pairs)
+        shifted = operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs)
+        grad_p = renormalised_pressure_gradient(shifted, lmat, rel.moment, ~surf.surface)
+        grad_p = jnp.where(plain[:, None], grad_sym, grad_p)
+    if not facts.free_surface:
+        return grad_p
+    grad_s = grad_p
+    if facts.surface_offset:
+        grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs, p_pairs)
+        if renormalise:  # open water: unscaled, as without porous media
+            scale = jnp.where(plain, 1.0, surface_moment(lmat, rel.moment))
+            grad_s = grad_s / scale[:, None]
+    return jnp.where(
+        surf.surface[:, None], free_surface.mirrored_gradient(grad_s, surf.geometry), grad_p
+    )
+
+
+class Corrected(NamedTuple):
+    x: Array  # (n_fluid, D) x^{n+1}
+    u: Array  # (n_fluid, D) UD^{n+1}
+    wall_held: Array  # (n_fluid,) bool put back on a wall's surface
+    thin_held: Array  # (n_fluid,) bool held on its side of a thin wall
+
+
+def corrector(particles, pred: Predicted, grad_p, loc: Local, boundary, params, facts):
+    """§4: UD^{n+1} = UD* - (eps dt / Cr') grad P / rho_w, x^{n+1} = x^n + dt UD / eps;
+    a particle stays out of the walls (``boundary.hold_at_walls``, §6) and on its side
+    of the thin walls (``boundary.hold_at_thin_walls``, §8)."""
+    nf = facts.n_fluid
+    x_f = loc.x[:nf]
+    u_new = pred.u_star - pred.scale_p * grad_p / params.rho
+    x_new = neighbors.wrap(x_f + params.dt * u_new / loc.medium.eps[:, None], facts)
+    none = jnp.zeros((nf,), bool)
+    wall_held = thin_held = none
+    if facts.n_wall > 0:
+        x_new, u_new, wall_held = bc.hold_at_walls(x_new, u_new, loc.pairs, loc.x, boundary, facts)
+    if facts.thin:
+        x_new, u_new, thin_held = bc.hold_at_thin_walls(x_f, x_new, u_new, boundary.thin)
+    return Corrected(x_new, u_new, wall_held, thin_held)
+
+
+def statistics(particles, new: Corrected, p_new, cg_info, loc: Local, surf: Surface,
+               rel: Relaxation, boundary, params, facts, rebuilt, nbrs_new):  # fmt: skip
+    """What the step did: the ``state.StepStats`` of this step."""
+    nf = facts.n_fluid
+    iters, residual = cg_info
+    interior = ~surf.surface
+    density = rel.ksum / rel.ksum_ref  # rho_hat / rho_w of each row (§3)
+    u_new_all = with_walls(new.u, loc, boundary, facts)
+    div_new = operators.divergence(new.u, u_new_all, loc.vol_all, loc.pairs)
+    speed = operators.safe_norm(new.u) / loc.medium.eps
+    finite = (
+        jnp.all(jnp.isfinite(new.x), axis=-1)
+        & jnp.all(jnp.isfinite(new.u), axis=-1)
+        & jnp.isfinite(p_new)
+    )
+    deep = rel.deep
+    zero = jnp.zeros((), jnp.int32)
+    return StepStats(
+        cg_iters=iters,
+        cg_residual=residual,
+        max_div=jnp.max(jnp.where(interior, jnp.abs(div_new), 0.0)),
+        volume=water_volume(particles.mass[:nf] / params.rho, density, deep, loc.x[:nf], facts),
+        density_error=jnp.sum(jnp.where(deep, jnp.abs(density - 1.0), 0.0))
+        / jnp.maximum(jnp.sum(deep), 1),
+        density_error_max=jnp.max(jnp.where(deep, jnp.abs(density - 1.0), 0.0)),
+        max_speed=jnp.max(speed),
+        cfl=jnp.max(speed) * params.dt / facts.h,
+        n_surface=jnp.sum(surf.surface),
+        rebuilt=rebuilt,
+        overflow=neighbors.overflowed(nbrs_new),
+        nonfinite=jnp.sum(~finite),
+        thin_crossings=jnp.sum(neighbors.crossed(loc.x[:nf], new.x, boundary.thin))
+        if facts.thin
+        else zero,
+        thin_held=jnp.sum(new.thin_held) if facts.thin else zero,
+        wall_held=jnp.sum(new.wall_held) if facts.n_wall > 0 else zero,
+    )
+
+
 def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
-    """Build the step function for a scene.
+    """Build the step function for a scene: the stages above, composed.
 
     ``medium_fn(x, pairs, facts) -> Medium`` replaces the scene's medium (open water, or
     the porous medium of its markers) by a custom model; None uses the scene's.
@@ -226,254 +523,34 @@ def make_step(facts: SceneFacts, medium_fn=None, update_neighbors: bool = True):
     nf = facts.n_fluid
 
     def step(particles: Particles, nbrs, boundary: Boundary, params: Params):
-        rho, dt = params.rho, params.dt
         if update_neighbors:
             nbrs_new = neighbors.update(nbrs, particles.x, boundary, facts)
         else:
             nbrs_new = nbrs
         rebuilt = jnp.any(nbrs_new.reference_position != nbrs.reference_position)
-        x = particles.x
-        pairs = neighbors.fluid_pairs(x, nbrs_new, facts, boundary)
-        x_f, u_f, p_f = x[:nf], particles.u[:nf], particles.p[:nf]
-        if medium_fn is None:
-            medium = scene_medium(x, boundary, params, facts)
-        else:
-            medium = medium_fn(x, pairs, facts)
-        eps, cr = medium.eps, medium.cr
-        vol_f, vol_all = volumes(particles.mass, eps, rho, facts)
-        is_fluid_nbr = pairs.j < nf
-        eps_all = _concat(eps, jnp.ones((facts.n_solid,), x.dtype), facts)
-        # §3: ``dpairs`` carry the weights of the density-dependent sums, ``row_scale``
-        # the PPE row scale that keeps M symmetric (V_i, or m_i / rho_w uncorrected).
-        uncorrected = facts.porous and not facts.density_correction
-        if uncorrected:
-            ratio = operators.density_ratio(eps, eps_all, pairs)
-            dpairs, row_scale = operators.uncorrected_pairs(pairs, ratio), vol_f * eps
-        else:
-            dpairs, row_scale = pairs, vol_f
-        mpairs = neighbors.marker_pairs(x, boundary, nbrs_new, facts) if facts.has_walls else None
-
-        def with_walls(v_f, rule=bc.wall_velocity):
-            """Fluid values plus boundary-particle values from the markers (§6)."""
-            if not facts.has_walls:
-                return v_f
-            v_all = _concat(v_f, _boundary_zeros(facts, v_f, v_f.shape[1:]), facts)
-            return _concat(v_f, rule(v_all, vol_all, mpairs, boundary), facts)
-
-        # Predictor (§4) with viscosity, Smagorinsky and (semi-implicit) drag.
-        u_all = with_walls(u_f)
-        nu_e = jnp.full((nf,), params.nu, x.dtype)
-        if facts.turbulence:
-            u_int = u_all / eps_all[:, None]
-            nu_e = nu_e + eddy_viscosity(u_int[:nf], u_int, vol_all, dpairs, params, facts)
-        nu_e = nu_e / eps
-        nu_j = operators.gather(_concat(nu_e, _boundary_zeros(facts, nu_e), facts), pairs)
-        nu_j = jnp.where(is_fluid_nbr, nu_j, nu_e[:, None])
-        nu_pair = nu_e[:, None] + (ratio * nu_j if uncorrected else nu_j)
-        visc = operators.viscous(u_f, u_all, nu_pair, vol_all, pairs)
-        accel = params.gravity + visc
-        scale = (eps * dt / cr)[:, None]
-        if facts.porous:
-            speed_d = operators.safe_norm(u_f)
-            force = accel - (medium.a + medium.b * speed_d)[:, None] * u_f
-            u_star = porosity.implicit_drag_update(u_f, accel, scale[:, 0], medium.a, medium.b)
-            # the pressure step sees the same implicit drag (porosity.drag_damping)
-            damping = porosity.drag_damping(scale[:, 0], medium.a, medium.b, speed_d)
-            scale_p, cr_p = scale / damping[:, None], cr * damping
-        else:
-            force = accel
-            u_star = u_f + scale * accel
-            scale_p, cr_p = scale, cr
-
-        # Free surface (§7): Dirichlet rows.
-        ksum_ref, moment = lattice_references(vol_f, facts)
-        if facts.free_surface:
-            geometry = free_surface.surface_geometry(vol_all, pairs)
-            surface = free_surface.detect(vol_all, pairs, eps, facts, geometry, boundary)
-        else:
-            surface = jnp.zeros((nf,), bool)
-        interior = ~surface
-        if facts.free_surface and facts.surface_offset:
-            p_surface = jnp.where(
-                surface,
-                free_surface.dirichlet_value(force, geometry.normal, vol_f, rho, facts.dim),
-                0.0,
-            )
-        else:
-            p_surface = jnp.zeros((nf,), x.dtype)
-
-        # Stabilised PPE (§5) with the Neumann wall condition. The consistent form
-        # (ppe.consistent_source) sees UD* without its body force, carried in the pairs.
-        consistent = facts.ppe_form == "consistent" and not uncorrected
-        u_div = u_star - scale_p * accel if consistent else u_star
-        u_div_all = with_walls(
-            u_div, lambda v, vol, mp, b: bc.wall_divergence_velocity(v, u_all, vol, mp, b)
+        loc = local(particles, nbrs_new, boundary, params, facts, medium_fn)
+        pred = predictor(particles, loc, boundary, params, facts)
+        surf = surface_stage(loc, pred, boundary, params, facts)
+        rel = relaxation(loc, surf, boundary, facts)
+        walls = wall_forces(loc, pred, facts)
+        system, b, p0 = ppe_system(particles, loc, pred, surf, rel, walls, boundary, params, facts)
+        p_new, cg_info = solve_pressure(system, b, p0, params, facts)
+        p_all, u_wall, p_pairs = wall_pressures(
+            particles, p_new, loc, pred, walls, boundary, params, facts
         )
-        div_star = operators.divergence(u_div, u_div_all, vol_all, dpairs)
-        ksum = operators.kernel_sum(vol_f, vol_all, dpairs, facts)
-        if facts.free_surface:
-            surf_all = _concat(surface, jnp.zeros((facts.n_solid,), bool), facts)
-            near_surface = jnp.any(pairs.valid & operators.gather(surf_all, pairs), axis=1)
-            relax = ppe.relaxed_rows(
-                interior, near_surface, ksum, ksum_ref, facts.surface_relaxation
-            )
-            deep = interior & ~near_surface
-        else:
-            relax = jnp.ones((nf,), bool)
-            deep = relax
-        interface = facts.porous and facts.pressure_gradient == "interface"
-        open_plain = facts.porous and facts.pressure_gradient in ("interface", "interface_shifted")
-        if facts.porous and (consistent or open_plain):
-            mixed = mixed_lattice(vol_f, vol_all, pairs)
-        if consistent and facts.porous:
-            dropped = mixed  # s0 is not the kernel sum where lattices meet
-            if facts.mixed_relaxation != "off":  # the fill's own kernel sum, where kept
-                keep = mixed & (boundary.relax_target > 0.0)
-                ksum_ref = jnp.where(keep, boundary.relax_target, ksum_ref)
-                dropped = mixed & ~keep
-            relax = relax & ~dropped
-            deep = deep & ~dropped
-        if consistent:  # [beyond the thesis] div (k grad P) with the body-force carry
-            kpair = ppe.pair_mobility(eps / cr_p, is_fluid_nbr, pairs)
-            src = ppe.consistent_source(
-                div_star, ksum, eps, rho, params.alpha_r, dt, ksum_ref, relax
-            )
-            src = src + ppe.force_term(vol_all, pairs, is_fluid_nbr, kpair, accel, rho)
-        else:
-            kpair = None
-            src = ppe.source(div_star, ksum, cr_p, eps, rho, params.alpha_r, dt, ksum_ref, relax)
-        if facts.has_walls:
-            f_all = _concat(force, _boundary_zeros(facts, force, force.shape[1:]), facts)
-            f_marker = operators.shepard(f_all, vol_all, mpairs)
-            f_marker_all = _concat(jnp.zeros_like(u_f), f_marker, facts)
-            lagged = ppe.lagged_beta(p_f, vol_all, dpairs, is_fluid_nbr, params.beta_n)
-            if consistent:  # the wall pairs carry the body force exactly: only beta_N is left
-                known = -(eps / cr_p) * lagged
-            else:
-                known = ppe.neumann_rhs(vol_all, dpairs, is_fluid_nbr, f_marker_all, rho) - lagged
-        else:
-            known = jnp.zeros_like(src)
-        singular = not facts.has_walls and not facts.free_surface
-        system = ppe.build_system(
-            row_scale, vol_all, dpairs, interior, is_fluid_nbr, params.beta_n, singular, kpair
-        )
-        if facts.coarse_cell and not singular:  # two-level preconditioner (ppe)
-            agg = ppe.aggregates(x_f, interior, facts.origin, facts.coarse_size, facts.coarse_shape)
-            system = ppe.with_coarse(system, agg, facts.n_coarse)
-        b = -row_scale * (src - known)
-        if facts.free_surface and facts.surface_offset:
-            b = b + ppe.dirichlet_rhs(
-                row_scale, vol_all, dpairs, interior, is_fluid_nbr, p_surface, kpair
-            )
-        b = jnp.where(interior, b, p_surface)
-        p_new, (iters, residual) = ppe.solve(
-            system, b, jnp.where(interior, p_f, p_surface), params.cg_rtol, facts.cg_maxiter
-        )
-        # [beyond the thesis] no tension under a free surface: negative pressures are set
-        # to 0 (as MPS and most free-surface ISPH codes do). A thin fast film over a wall
-        # (the dam-break surge tip), whose rows are nearly all Dirichlet, otherwise gets
-        # -1e5 Pa and its particles collapse into the wall. (Without a free surface the
-        # pressure level is arbitrary and nothing is clamped.)
-        if facts.free_surface:
-            p_new = jnp.maximum(p_new, 0.0)
-        if facts.has_walls:
-            p_all0 = _concat(p_new, _boundary_zeros(facts, p_new), facts)
-            p_wall = bc.wall_pressure(p_all0, x, f_marker, vol_all, mpairs, boundary, rho)
-            p_all = _concat(p_new, p_wall, facts)
-            u_wall = with_walls(u_star)[nf:]
-            # the boundary pressures of the gradient are the PPE's Neumann values
-            p_pairs = bc.neumann_pair_pressure(p_new, p_all, f_marker_all, pairs, is_fluid_nbr, rho)
-        else:
-            p_all = p_new
-            u_wall = particles.u[nf:]
-            p_pairs = None
-
-        # Corrector and position update (§4).
-        renormalise = facts.porous and facts.pressure_gradient != "lattice"
-        if uncorrected:
-            grad_p = operators.gradient_uncorrected(p_new, p_all, vol_all, pairs, ratio, p_pairs)
-        elif renormalise and facts.pressure_gradient in ("shifted", "interface_shifted"):
-            grad_p = operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs)
-        else:
-            grad_p = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
-        if open_plain:  # the rows in open water on one lattice keep the plain symmetric form
-            plain = (eps >= 1.0) & ~mixed
-            grad_sym = (
-                grad_p
-                if interface
-                else operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
-            )
-        if renormalise:
-            # the free-surface test's L (same volumes and pairs), else computed here
-            lmat = (
-                geometry.lmat if facts.free_surface else operators.correction_matrix(vol_all, pairs)
-            )
-            if interface:
-                grad_p = interface_pressure_gradient(
-                    grad_p, operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs),
-                    lmat, moment, interior, mixed,
-                )  # fmt: skip
-            else:
-                grad_p = renormalised_pressure_gradient(grad_p, lmat, moment, interior)
-            if open_plain:
-                grad_p = jnp.where(plain[:, None], grad_sym, grad_p)
-        elif facts.porous:
-            grad_p = grad_p / moment[:, None]
-        if facts.free_surface:
-            grad_s = grad_p
-            if facts.surface_offset:
-                grad_s = operators.gradient_difference(p_new, p_all, vol_all, pairs, p_pairs)
-                if facts.porous:
-                    scale = surface_moment(lmat, moment) if renormalise else moment
-                    if open_plain:  # open water: unscaled, as without porous media
-                        scale = jnp.where(plain, 1.0, scale)
-                    grad_s = grad_s / scale[:, None]
-            grad_p = jnp.where(
-                surface[:, None], free_surface.mirrored_gradient(grad_s, geometry), grad_p
-            )
-        u_new = u_star - scale_p * grad_p / rho
-        x_new = neighbors.wrap(x_f + dt * u_new / eps[:, None], facts)
-        if facts.n_wall > 0:
-            x_new, u_new, wall_held = bc.hold_at_walls(x_new, u_new, pairs, x, boundary, facts)
-        if facts.thin:  # no fluid particle crosses a thin wall (§8)
-            x_new, u_new, held = bc.hold_at_thin_walls(x_f, x_new, u_new, boundary.thin)
-
-        density = ksum / ksum_ref  # rho_hat / rho_w of each row (§3)
-        u_new_all = with_walls(u_new)
-        div_new = operators.divergence(u_new, u_new_all, vol_all, dpairs)
-        speed = operators.safe_norm(u_new) / eps
-        finite = (
-            jnp.all(jnp.isfinite(x_new), axis=-1)
-            & jnp.all(jnp.isfinite(u_new), axis=-1)
-            & jnp.isfinite(p_new)
-        )
-        stats = StepStats(
-            cg_iters=iters,
-            cg_residual=residual,
-            max_div=jnp.max(jnp.where(interior, jnp.abs(div_new), 0.0)),
-            volume=water_volume(particles.mass[:nf] / rho, density, deep, x_f, facts),
-            density_error=jnp.sum(jnp.where(deep, jnp.abs(density - 1.0), 0.0))
-            / jnp.maximum(jnp.sum(deep), 1),
-            density_error_max=jnp.max(jnp.where(deep, jnp.abs(density - 1.0), 0.0)),
-            max_speed=jnp.max(speed),
-            cfl=jnp.max(speed) * dt / facts.h,
-            n_surface=jnp.sum(surface),
-            rebuilt=rebuilt,
-            overflow=neighbors.overflowed(nbrs_new),
-            nonfinite=jnp.sum(~finite),
-            thin_crossings=jnp.sum(neighbors.crossed(x_f, x_new, boundary.thin))
-            if facts.thin
-            else jnp.zeros((), jnp.int32),
-            thin_held=jnp.sum(held) if facts.thin else jnp.zeros((), jnp.int32),
-            wall_held=jnp.sum(wall_held) if facts.n_wall > 0 else jnp.zeros((), jnp.int32),
-        )
-        new = particles.set(
-            x=jnp.concatenate([x_new, x[nf:]]),
-            u=_concat(u_new, u_wall, facts),
+        grad_p = pressure_gradient(p_new, p_all, p_pairs, loc, surf, rel, facts)
+        new = corrector(particles, pred, grad_p, loc, boundary, params, facts)
+        stats = statistics(
+            particles, new, p_new, cg_info, loc, surf, rel, boundary, params, facts, rebuilt,
+            nbrs_new,
+        )  # fmt: skip
+        particles = particles.set(
+            x=jnp.concatenate([new.x, loc.x[nf:]]),
+            u=_concat(new.u, u_wall, facts),
             p=p_all,
-            t=particles.t + dt,
+            t=particles.t + params.dt,
             step=particles.step + 1,
         )
-        return new, nbrs_new, stats
+        return particles, nbrs_new, stats
 
     return step

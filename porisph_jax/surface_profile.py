@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from porisph_jax import kernels
+from porisph_jax import kernels, scheme
 from porisph_jax.scene import fitted_axis, porous_spacing
 
 _TOL = 1e-9  # a fraction of d: bounds closer than this coincide
@@ -93,7 +93,7 @@ def columns(cfg, x0) -> Columns:
             spans.append((float(lo[k]), float(hi[k]), porous_spacing(material.eps0, d, dim)))
         lo, hi = x0[:, k].min() - 0.5 * d, x0[:, k].max() + 0.5 * d
         edges.append(axis_edges(float(lo), float(hi), d, spans))
-    return Columns(tuple(edges), float(d), float(cfg.numerics.h_over_d))
+    return Columns(tuple(edges), float(d), scheme.h_over_d(cfg))
 
 
 def _members(cols: Columns, xh, delta, fluid):

@@ -232,18 +232,20 @@ def test_kernel_level_reads_a_disordered_top_layer_closer_than_the_column_tops(d
     assert abs(kernel - 0.12) < 0.15 * d
 
 
-def test_porous_column_variants_apply_to_a_config_with_the_mixed_relaxation():
-    """The thesis-numerics variant of porous_column / porous_block_at_rest also turns
-    numerics.mixed_relaxation off: with ppe_form = "thesis" the config refuses it, so a
-    case config that sets it could not run its variant."""
-    from porisph_jax.cases.porous_column import VARIANTS
+def test_no_bundled_config_sets_a_method_key():
+    """A case sets geometry, materials, resolution, times, outputs and tolerances; the
+    numerics are the scheme's (``porisph_jax.scheme``): every bundled case and config
+    parses on the defaults, and none names the scheme either."""
+    import tomllib
 
-    cfg = load_case("porous_block_at_rest").override({"numerics.mixed_relaxation": "initial"})
-    for overrides in VARIANTS.values():
-        variant = cfg.override(overrides)
-        assert variant.numerics.ppe_form == "consistent" or (
-            variant.numerics.mixed_relaxation == "off"
-        )
+    from porisph_jax import cases
+    from porisph_jax.config import SCHEME_SET_KEYS
+
+    for name in cases.CASES:
+        raw = tomllib.loads(cases.config_path(name).read_text())
+        numerics = raw.get("numerics", {})
+        assert not set(numerics) & {*SCHEME_SET_KEYS, "scheme"}, name
+        assert load_case(name).numerics.scheme == "porisph"
 
 
 def test_each_case_is_judged_at_the_d_its_validation_table_or_scene_names():

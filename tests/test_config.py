@@ -6,7 +6,6 @@ import pytest
 from config_edits import DELETE, edited
 
 from porisph_jax.config import (
-    H_OVER_D_3D,
     ConfigError,
     SceneConfig,
     load_config,
@@ -117,9 +116,7 @@ def test_defaults():
     )
     assert cfg3.physics.gravity == (0.0, 0.0, -9.81)
     assert cfg3.fluid[0].velocity == (0.0, 0.0, 0.0)
-    # hk / d: the thesis' 1.2 in 2D, H_OVER_D_3D in 3D, unless set
-    assert cfg.numerics.h_over_d == 1.2 and cfg3.numerics.h_over_d == H_OVER_D_3D == 1.3
-    assert cfg3.override({"numerics.h_over_d": 1.2}).numerics.h_over_d == 1.2
+    assert cfg.numerics.scheme == "porisph" and cfg3.numerics.scheme == "porisph"
 
 
 def test_replace_and_override():
@@ -173,10 +170,11 @@ MALFORMED = [
     (_with("numerics.cg_rtol", 0), "numerics.cg_rtol", ["in (0, 1)"]),
     (_with("numerics.cg_maxiter", 10.5), "numerics.cg_maxiter", ["an integer >= 1", "float"]),
     (_with("numerics.chunk", 0), "numerics.chunk", ["an integer >= 1"]),
+    (_with("numerics.scheme", "mps"), "numerics.scheme", ["'porisph'", "'thesis'"]),
     (
-        _with("numerics.surface_wall_cover", "walls"),
-        "numerics.surface_wall_cover",
-        ["'particles'", "'behind'"],
+        _with("numerics.pressure_gradient", "lattice"),
+        "numerics.pressure_gradient",
+        ["not a setting", "the numerical scheme sets it", 'numerics.scheme = "porisph"'],
     ),
     (_with("physics.nu", -1e-6), "physics.nu", ["a number >= 0", "[m^2/s]"]),
     (_with("physics.turbulence", 1), "physics.turbulence", ["true or false"]),

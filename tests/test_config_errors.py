@@ -451,14 +451,17 @@ SCENE_ERRORS = [
         ["reaches porous[0]", "open water, full depth"],
     ),
     (
-        "porosity-too-low-for-the-kernel",
-        _with(("porous", [_box((0.0, 0.0), (0.4, 0.1), eps0=0.2, d50=0.01)])),
+        "porosity-too-low-for-the-thesis-kernel",
+        _with(
+            ("porous", [_box((0.0, 0.0), (0.4, 0.1), eps0=0.2, d50=0.01)]),
+            ("numerics", {"scheme": "thesis"}),
+        ),
         "porous[0].eps0",
         [
-            "0.2 with numerics.h_over_d = 1.2 is not allowed",
+            "0.2 is not allowed with hk = 1.2 dx (numerics.scheme = 'thesis')",
             "2.24 dx",
             "0.08 of its value",
-            "set numerics.h_over_d = 1.9",
+            'use numerics.scheme = "porisph", which widens the kernel',
         ],
     ),
 ]
@@ -556,22 +559,23 @@ def test_warnings_are_kept_not_raised():
     assert "fluid[1]: 20 particles lie above the rim z = 0.4 m of wall[0]" in text
 
 
-@pytest.mark.parametrize("h_over_d, warned", [(1.2, True), (1.4, False)])
-def test_a_short_pore_kernel_warns_with_the_width_to_set(h_over_d, warned):
-    """eps0 = 0.4 (2D): pore water at 1.58 d, c = 0.77 with hk = 1.2 d (a warning naming
-    hk = 1.4 d, c = 0.97); with numerics.h_over_d = 1.4 no warning."""
+@pytest.mark.parametrize("scheme, warned", [("thesis", True), ("porisph", False)])
+def test_a_short_pore_kernel_warns_under_the_thesis_scheme_only(scheme, warned):
+    """eps0 = 0.4 (2D): pore water at 1.58 d, c = 0.77 with the thesis' hk = 1.2 d (a
+    warning); the porisph scheme widens the kernel to 1.4 d (c = 0.97), no warning."""
     from porisph_jax.scene import build_scene_with_notes
 
     raw = _with(
         ("porous", [_box((0.0, 0.0), (0.4, 0.1), eps0=0.4, d50=0.01)]),
-        ("numerics", {"h_over_d": h_over_d}),
+        ("numerics", {"scheme": scheme}),
     )
-    _, notes = build_scene_with_notes(parse_config(raw))
+    scene, notes = build_scene_with_notes(parse_config(raw))
     text = " | ".join(notes.messages)
     expected = "porous[0]: eps0 = 0.4 lays the pore water at 1.58 dx, where the SPH gradient"
     assert (expected in text) == warned, text
+    assert scene.facts.h_over_d == (1.2 if warned else 1.4)
     if warned:
-        assert "0.77 of its value" in text and "numerics.h_over_d = 1.4 gives 0.97" in text
+        assert "0.77 of its value" in text
 
 
 # --------------------------------------------------------------------------- the CLI

@@ -5,6 +5,7 @@ free surface, whether the tank wall ends at the water level or rises above it; a
 free-standing block (no walls at all) has exactly its outer ring, corners included.
 """
 
+import dataclasses
 import functools
 
 import jax
@@ -134,18 +135,20 @@ def test_outward_normal_points_up_at_the_top_and_out_at_the_sides():
     np.testing.assert_allclose(np.linalg.norm(normal[surface], axis=1), 1.0, rtol=1e-12)
 
 
-def _scene_flags(raw):
-    """(surface flags, fluid positions) of a scene's initial state (numpy)."""
-    flags, _, x, _ = detect(build_scene(config.parse_config(raw)))
+def _scene_flags(raw, cover="behind"):
+    """(surface flags, fluid positions) of a scene's initial state (numpy), with the
+    cover rule ``cover`` (``SceneFacts.surface_wall_cover``)."""
+    scene = build_scene(config.parse_config(raw))
+    facts = dataclasses.replace(scene.facts, surface_wall_cover=cover)
+    flags, _, x, _ = detect(dataclasses.replace(scene, facts=facts))
     return flags, x
 
 
-def _pore_water(cover, fluid_lo):
-    """Water in the pores of a material (eps0 = 0.4, hk = 1.4 d as ``water_clock``)
-    filling a tank 0.2 x 0.3 m, the water from ``fluid_lo`` to the top."""
+def _pore_water(fluid_lo):
+    """Water in the pores of a material (eps0 = 0.4: the scheme's hk = 1.4 d, as in
+    ``water_clock``) filling a tank 0.2 x 0.3 m, the water from ``fluid_lo`` to the top."""
     return {
         "scene": {"name": "pores", "dim": 2, "dx": D},
-        "numerics": {"h_over_d": 1.4, "surface_wall_cover": cover},
         "fluid": [{"shape": "box", "min": [0.0, fluid_lo], "max": [0.2, 0.3]}],
         "porous": [
             {"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.3], "eps0": 0.4, "d50": 0.01}
@@ -160,7 +163,7 @@ def test_a_wall_covers_a_wetting_front_beside_it_only_with_the_thesis_rule():
     # particle covering (the thesis) the two particles beside the side walls are
     # covered by the wall below them (the water clock's wall columns then lead)
     for cover in ("particles", "behind"):
-        flags, x = _scene_flags(_pore_water(cover, 0.15))
+        flags, x = _scene_flags(_pore_water(0.15), cover)
         lowest, top = np.isclose(x[:, 1], x[:, 1].min()), np.isclose(x[:, 1], x[:, 1].max())
         assert lowest.sum() == 13 and flags[top].all() and not flags[~lowest & ~top].any()
         beside = lowest & ((x[:, 0] < 0.01) | (x[:, 0] > 0.19))
@@ -172,7 +175,6 @@ def _open_water(case):
     fluid_hi, tank_hi = CASES_2D[case]
     return {
         "scene": {"name": "surface", "dim": 2, "dx": D},
-        "numerics": {"surface_wall_cover": "behind"},
         "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": list(fluid_hi)}],
         "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": list(tank_hi)}],
     }
@@ -182,6 +184,6 @@ def _open_water(case):
 def test_with_behind_a_floor_and_the_side_walls_still_cover(case):
     # pore water on the floor, open water in a tank level with it or above it: exactly
     # the top layer is free surface, as with the thesis' rule
-    raw = _pore_water("behind", 0.0) if case == "pores-on-the-floor" else _open_water(case)
+    raw = _pore_water(0.0) if case == "pores-on-the-floor" else _open_water(case)
     flags, x = _scene_flags(raw)
     assert np.array_equal(flags, top_layer(x))

@@ -49,8 +49,7 @@ def _raw(dim, periodic, n):
     lo, hi = [0.0] * dim, [n * D] * dim
     raw = {
         "scene": {"name": "ops", "dim": dim, "dx": D},
-        # the thesis' hk = 1.2 d in 3D too (the references below are its lattice sums)
-        "numerics": {"free_surface": False, "periodic": periodic, "h_over_d": 1.2},
+        "numerics": {"free_surface": False, "periodic": periodic},
         "fluid": [{"shape": "box", "min": lo, "max": hi}],
     }
     if periodic:
@@ -94,7 +93,8 @@ class Lattice:
 
     def __init__(self, dim, periodic, n, jitter=0.0, seed=0):
         scene = build_scene(config.parse_config(_raw(dim, periodic, n)))
-        self.facts = facts = scene.facts
+        # the thesis' hk = 1.2 d in 3D too (the references below are its lattice sums)
+        self.facts = facts = dataclasses.replace(scene.facts, h_over_d=1.2)
         assert facts.n_wall == 0 and facts.n_fluid == n**dim
         x = self.x0 = np.asarray(scene.particles.x)
         if jitter:
@@ -297,80 +297,6 @@ def test_correction_matrix_inside_and_at_a_face_of_a_free_block(dim):
     assert face.any()
     np.testing.assert_allclose(lmat[face, 0, 0], 0.5, atol=0.1)
     assert np.all(lmat[face, -1, -1] > lmat[face, 0, 0] + 0.15)
-
-
-def _thesis_sums(lat, eps, p, u, nu):
-    """The uncorrected forms T2.38-T2.46 summed pair by pair in numpy, written with the
-    masses m_j = V_j rho_hat_j and apparent densities rho_hat = eps rho_w (independent of
-    ``operators``)."""
-    rho_w = 1000.0
-    rho_hat = eps * rho_w
-    m = np.asarray(lat.vol) * rho_hat
-    pr = lat.pairs
-    j, w, gw, f = (np.asarray(a) for a in (pr.j, pr.w, pr.gw, pr.f))
-    n = len(eps)
-    out = {k: np.zeros(n) for k in ("div", "lap", "dens", "s2")}
-    out["grad"], out["visc"] = np.zeros((n, 2)), np.zeros((n, 2))
-    for i in range(n):
-        for k in range(j.shape[1]):
-            jj = j[i, k]
-            if w[i, k] == 0.0:
-                continue
-            ri, rj = rho_hat[i], rho_hat[jj]
-            out["div"][i] += m[jj] * np.dot(u[jj] - u[i], gw[i, k]) / ri  # T2.38
-            out["lap"][i] += m[jj] * (ri + rj) / (ri * rj) * f[i, k] * (p[i] - p[jj])  # T2.39
-            out["visc"][i] += (
-                m[jj] * (ri * nu[i] + rj * nu[jj]) / (ri * rj) * f[i, k] * (u[i] - u[jj])
-            )  # T2.40
-            out["s2"][i] += (
-                -0.25 * m[jj] * (ri + rj) / (ri * rj) * np.sum((u[i] - u[jj]) ** 2) * f[i, k]
-            )  # T2.41 with the sign and the 1/2 of METHOD.md §1 (at equal densities T2.41
-            # is T3.15, twice METHOD's S^2)
-            out["grad"][i] += ri * m[jj] * (p[jj] / rj**2 + p[i] / ri**2) * gw[i, k]  # T2.43
-            out["dens"][i] += m[jj] * w[i, k]  # T2.46
-        out["dens"][i] += m[i] * kernels.sigma(2, lat.facts.h)  # self term
-    return out
-
-
-def test_uncorrected_operators_are_the_thesis_plain_forms():
-    lat = lattice(2, periodic=False)
-    rng = np.random.default_rng(3)
-    n = lat.x.shape[0]
-    eps = rng.uniform(0.4, 1.0, n)
-    p, u, nu = rng.normal(size=n), rng.normal(size=(n, 2)), rng.uniform(1e-6, 2e-6, n)
-    ref = _thesis_sums(lat, eps, p, u, nu)
-    eps_j = jnp.asarray(eps)
-    ratio = operators.density_ratio(eps_j, eps_j, lat.pairs)
-    plain = operators.uncorrected_pairs(lat.pairs, ratio)
-    vol = lat.vol
-    nu_j = operators.gather(jnp.asarray(nu), lat.pairs)
-    got = {
-        "div": divergence(jnp.asarray(u), jnp.asarray(u), vol, plain),
-        "lap": laplacian(jnp.asarray(p), jnp.asarray(p), vol, plain),
-        "visc": viscous(jnp.asarray(u), jnp.asarray(u), nu[:, None] + ratio * nu_j, vol, lat.pairs),
-        "s2": strain_rate_sq(jnp.asarray(u), jnp.asarray(u), vol, plain),
-        "grad": operators.gradient_uncorrected(
-            jnp.asarray(p), jnp.asarray(p), vol, lat.pairs, ratio
-        ),
-        "dens": kernel_sum(vol, vol, plain, lat.facts) * eps * 1000.0,
-    }
-    for key, value in got.items():
-        np.testing.assert_allclose(np.asarray(value), ref[key], rtol=1e-10, atol=1e-10, err_msg=key)
-
-
-def test_uncorrected_forms_equal_corrected_at_uniform_porosity():
-    lat = lattice(2, periodic=False)
-    n = lat.x.shape[0]
-    p = jnp.asarray(np.random.default_rng(4).normal(size=n))
-    eps = jnp.full((n,), 0.45)
-    ratio = operators.density_ratio(eps, eps, lat.pairs)
-    np.testing.assert_allclose(np.asarray(ratio), 1.0)
-    np.testing.assert_allclose(
-        np.asarray(operators.gradient_uncorrected(p, p, lat.vol, lat.pairs, ratio)),
-        np.asarray(gradient_symmetric(p, p, lat.vol, lat.pairs)),
-        rtol=1e-12,
-        atol=1e-12,
-    )
 
 
 @pytest.mark.parametrize("dim", [2, 3])

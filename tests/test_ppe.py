@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from porisph_jax import config, free_surface, neighbors, operators, ppe
+from porisph_jax import config, free_surface, neighbors, ppe
 from porisph_jax.scene import build_scene
 
 D = 0.01
@@ -46,13 +46,13 @@ def _dense(system):
 
 
 @functools.partial(jax.jit, static_argnums=(3, 4))
-def _assemble(x, nbrs, mass, facts, singular):
+def _assemble(x, nbrs, mass, facts, singular, boundary):
     """Free surface (§7) and the scaled system (§5) of a scene, volumes V = m / rho."""
     nf = facts.n_fluid
     pairs = neighbors.fluid_pairs(x, nbrs, facts)
     vol = mass / 1000.0
     if facts.free_surface:
-        surface = free_surface.detect(vol, pairs, jnp.ones(nf), facts)
+        surface = free_surface.detect(vol, pairs, jnp.ones(nf), facts, None, boundary)
     else:
         surface = jnp.zeros(nf, bool)
     system = ppe.build_system(vol[:nf], vol, pairs, ~surface, pairs.j < nf, BETA_N, singular)
@@ -78,7 +78,9 @@ class Problem:
         assert not bool(neighbors.overflowed(nbrs))
         self.vol_f = np.asarray(mass[:nf]) / 1000.0
         self.singular = not facts.has_walls and not facts.free_surface
-        self.surface, self.system = _assemble(x, nbrs, jnp.asarray(mass), facts, self.singular)
+        self.surface, self.system = _assemble(
+            x, nbrs, jnp.asarray(mass), facts, self.singular, scene.boundary
+        )
         self.x_rows = x[:nf]
         self.matrix = np.asarray(_dense(self.system))
         self.rng = rng
@@ -246,29 +248,6 @@ def test_solve_gradient_wrt_operator_matches_finite_difference(tank):
     eps = 1e-5
     fd = float((f(beta + eps) - f(beta - eps)) / (2 * eps))
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
-
-
-def test_uncorrected_operator_is_symmetric_with_mass_row_scale(tank):
-    # without the mass and density correction the Laplacian weight is
-    # m_j (1/rho_hat_i + 1/rho_hat_j) (T2.39): rows scaled by m_i / rho_w = V_i eps_i
-    # (``step``'s row_scale) make it symmetric, m_i m_j (1/rho_hat_i + 1/rho_hat_j)
-    scene, rng, x, pairs = _jittered(seed=5, amplitude=0.1)
-    facts, nf = scene.facts, scene.facts.n_fluid
-    eps = jnp.asarray(rng.uniform(0.4, 1.0, nf))
-    eps_all = jnp.concatenate([eps, jnp.ones(facts.n_solid)])
-    vol = scene.particles.mass / (1000.0 * eps_all)
-    ratio = operators.density_ratio(eps, eps_all, pairs)
-    plain = operators.uncorrected_pairs(pairs, ratio)
-    interior = jnp.ones(nf, bool)
-
-    def asymmetry(row_scale):
-        m = np.asarray(
-            _dense(ppe.build_system(row_scale, vol, plain, interior, pairs.j < nf, BETA_N))
-        )
-        return np.max(np.abs(m - m.T)) / np.max(np.abs(m))
-
-    assert asymmetry(vol[:nf] * eps) <= 1e-12
-    assert asymmetry(vol[:nf]) > 1e-2  # the corrected row scale V_i does not do it
 
 
 def test_warm_start_of_derivative_systems():

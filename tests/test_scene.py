@@ -306,29 +306,29 @@ def test_float32_and_empty_fluid():
 
 
 def test_coarse_grid_of_the_preconditioner():
-    # numerics.coarse_cell = N: cells of N d over the neighbour box (ppe.with_coarse)
-    cfg = config([box((0, 0), (1.0, 0.5))], [tank((0, 0), (1.0, 0.6))], numerics={"coarse_cell": 8})
+    # the scheme's coarse cells (scheme.coarse_cell): 8 d over the neighbour box of a
+    # scene that spans at least four of them (ppe.with_coarse), none in a small one
+    cfg = config([box((0, 0), (1.0, 0.5))], [tank((0, 0), (1.0, 0.6))])
     facts = build_scene(cfg).facts
+    assert facts.coarse_cell == 8
     cell = 8 * facts.dx
     assert facts.coarse_shape == tuple(int(np.ceil(b / cell - 1e-9)) for b in facts.box)
     assert all(
         n * cell >= b > (n - 1) * cell for n, b in zip(facts.coarse_shape, facts.box, strict=True)
     )
-    # a grid too fine to factorise densely is refused before compiling, with the fix
-    fine = config(
-        [box((0, 0), (1.0, 0.5))], [tank((0, 0), (1.0, 0.6))], numerics={"coarse_cell": 1}
-    )
-    with pytest.raises(ConfigError, match=r"numerics\.coarse_cell.*coarse cells.*at least \d+"):
-        build_scene(fine)
+    small = config([box((0, 0), (0.1, 0.1))], [tank((0, 0), (0.1, 0.12))])
+    assert build_scene(small).facts.coarse_cell == 0
 
 
 def test_wider_kernel_gets_deeper_walls():
-    """numerics.h_over_d = 1.9: the walls are ceil(2 x 1.9) = 4 layers deep, so that a
-    fluid particle in a corner of the tank has a full support of fluid and wall
-    particles (its kernel sum is the lattice sum of hk = 1.9 d)."""
+    """A material of eps0 = 0.2 widens the kernel to hk = 1.9 d (scheme.h_over_d): the
+    walls are ceil(2 x 1.9) = 4 layers deep, so that a fluid particle in a corner of the
+    tank has a full support of fluid and wall particles (its kernel sum is the lattice
+    sum of hk = 1.9 d)."""
     from porisph_jax import kernels
 
-    cfg = config([box((0, 0), (0.2, 0.1))], [tank((0, 0), (0.2, 0.3))], numerics={"h_over_d": 1.9})
+    material = {"shape": "box", "min": [0.0, 0.2], "max": [0.2, 0.3], "eps0": 0.2, "d50": 0.01}
+    cfg = config([box((0, 0), (0.2, 0.1))], [tank((0, 0), (0.2, 0.3))], porous=[material])
     scene = build_scene(cfg)
     assert scene.facts.h == pytest.approx(0.019)
     xf, xw, _, _ = split(scene)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from jax.extend import core as jex
 
-from porisph_jax import config, free_surface, neighbors, simulate
+from porisph_jax import config, free_surface, neighbors, scheme, simulate
 from porisph_jax.scene import build_scene
 from porisph_jax.step import make_step, mixed_lattice, scene_medium, volumes
 
@@ -256,25 +256,26 @@ def test_renormalised_pressure_gradient_rows():
     assert np.allclose(got[0], np.linalg.solve(np.asarray(lmat[0]), [1.0, 2.0]))
     assert np.allclose(got[1:], np.asarray(grad[1:]) / 0.93)
     assert np.allclose(np.asarray(surface_moment(lmat, moment)), [0.85, 0.85, 0.93])
-    # several gradients at once (R, D, m), as interface_pressure_gradient solves them
+    # several gradients at once, shape (R, D, m)
     both = renormalised_pressure_gradient(jnp.stack([grad, 2 * grad], -1), lmat, moment, interior)
     assert np.allclose(np.asarray(both[..., 0]), got)
     assert np.allclose(np.asarray(both[..., 1]), 2 * got)
 
 
 def test_two_level_preconditioner_changes_the_iterations_not_the_step():
-    # numerics.coarse_cell (ppe.with_coarse) solves the same PPE: same step to the CG
+    # the coarse cells (ppe.with_coarse) solve the same PPE: same step to the CG
     # tolerance, in fewer iterations (a deeper tank than ``_scene``'s, 0.2 m x 0.3 m)
     out = {}
+    raw = {
+        "scene": {"name": "step", "dim": 2, "dx": D, "dt": 1e-3},
+        "numerics": {"cg_rtol": 1e-12},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.3]}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.36]}],
+    }
+    built = build_scene(config.parse_config(raw))
+    assert built.facts.coarse_cell == 0  # the scheme's choice for a box this small
     for cell in (0, 3):
-        raw = {
-            "scene": {"name": "step", "dim": 2, "dx": D, "dt": 1e-3},
-            "numerics": {"coarse_cell": cell, "cg_rtol": 1e-12},
-            "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.3]}],
-            "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.36]}],
-        }
-        scene = build_scene(config.parse_config(raw))
-        assert scene.facts.coarse_cell == cell
+        scene = dataclasses.replace(built, facts=dataclasses.replace(built.facts, coarse_cell=cell))
         new, _, stats = jax.jit(make_step(scene.facts))(
             scene.particles, _nbrs(scene), scene.boundary, scene.params
         )
@@ -285,17 +286,11 @@ def test_two_level_preconditioner_changes_the_iterations_not_the_step():
     assert it1 < it0
 
 
-def _frozen_block_raw(ppe_form: str, pressure_gradient: str, **numerics) -> dict:
+def _frozen_block_raw(scheme: str = "porisph", alpha_r: float = 0.0) -> dict:
     """A porous block (eps0 = 0.498) under 0.3 m of still water on its initial lattice."""
     return {
         "scene": {"name": "frozen", "dim": 2, "dx": D, "dt": 1e-3},
-        "numerics": {
-            "alpha_r": 0.0,
-            "ppe_form": ppe_form,
-            "pressure_gradient": pressure_gradient,
-            "surface_pressure": "particle",  # P = 0 on the top row (z = 0.29 m)
-            **numerics,
-        },
+        "numerics": {"alpha_r": alpha_r, "scheme": scheme},
         "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.4]}],
         "porous": [
             {"shape": "box", "min": [0.2, 0.0], "max": [0.4, 0.12], "eps0": 0.498, "d50": 3.1e-3}
@@ -304,12 +299,15 @@ def _frozen_block_raw(ppe_form: str, pressure_gradient: str, **numerics) -> dict
     }
 
 
-def _frozen_pressure(raw: dict):
-    """The scene of ``raw`` with the pressure of 30 steps whose positions and velocities
-    are reset each time (the PPE's answer for this arrangement at rest, beta_N's lag
+def _frozen_pressure(raw: dict, **facts):
+    """The scene of ``raw`` (its ``SceneFacts`` changed by ``facts``; P = 0 on the top
+    row, z = 0.29 m) with the pressure of 30 steps whose positions and velocities are
+    reset each time (the PPE's answer for this arrangement at rest, beta_N's lag
     converged): (scene, nbrs, jitted step, the start with that pressure, the last
     step's output)."""
     scene = build_scene(config.parse_config(raw))
+    facts = {"surface_offset": False, **facts}
+    scene = dataclasses.replace(scene, facts=dataclasses.replace(scene.facts, **facts))
     step = jax.jit(make_step(scene.facts))
     nbrs, start = _nbrs(scene), scene.particles
     particles = start
@@ -319,13 +317,11 @@ def _frozen_pressure(raw: dict):
     return scene, nbrs, step, particles, new
 
 
-def _frozen_head_error(ppe_form: str, pressure_gradient: str, **numerics) -> tuple[float, float]:
-    """The frozen block (``_frozen_block_raw``) at its ``_frozen_pressure`` (alpha_r = 0,
-    the relaxation left out, unless ``numerics`` says otherwise). Returns the max
-    |head - level| [m] over the fluid, and the largest speed one step gives [m/s]."""
-    scene, _, _, start, new = _frozen_pressure(
-        _frozen_block_raw(ppe_form, pressure_gradient, **numerics)
-    )
+def _frozen_head_error(scheme: str = "porisph", **facts) -> tuple[float, float]:
+    """The frozen block (``_frozen_block_raw``, alpha_r = 0: the relaxation left out) at
+    its ``_frozen_pressure``. Returns the max |head - level| [m] over the fluid, and the
+    largest speed one step gives [m/s]."""
+    scene, _, _, start, new = _frozen_pressure(_frozen_block_raw(scheme), **facts)
     nf = scene.facts.n_fluid
     x, p = np.asarray(start.x[:nf]), np.asarray(new.p[:nf])
     head = p / (1000.0 * 9.81) + x[:, 1]
@@ -343,34 +339,31 @@ def _mixed_rows(scene, particles, nbrs):
 
 
 def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure():
-    """ppe_form = "consistent" (ppe.consistent_source) is exact at rest where the
+    """The scheme's consistent PPE (ppe.consistent_source) is exact at rest where the
     porous lattice meets open water and the walls; the thesis' form is not (its
     (eps/Cr) lap P misses grad(eps/Cr) . grad P at the block's surface)."""
-    err, speed = _frozen_head_error("consistent", "interface")
-    assert err < 1e-6  # measured 3e-9 m
-    err_thesis, _ = _frozen_head_error("thesis", "renormalised")
-    assert err_thesis > 0.01  # measured 0.127 m
-    # the same exact pressure, pushed by the renormalised symmetric gradient at the
-    # block's surface: a spurious velocity (step.interface_pressure_gradient)
-    err_renorm, speed_renorm = _frozen_head_error("consistent", "renormalised")
-    assert err_renorm < 1e-6 and speed < 0.5 * speed_renorm  # 2.6 against 12.6 mm/s
+    err, speed = _frozen_head_error("porisph")
+    assert err < 1e-6
+    err_thesis, _ = _frozen_head_error("thesis")
+    assert err_thesis > 0.01
+    # the same exact pressure, pushed by the plain symmetric gradient (no correction for
+    # the pore lattice): a spurious velocity where the scheme's gradient gives little
+    err_plain, speed_plain = _frozen_head_error("porisph", pressure_gradient="plain")
+    assert err_plain < 1e-6 and speed < 0.5 * speed_plain
 
 
 def test_mixed_relaxation_keeps_the_fill_exact_and_pushes_a_sunk_particle_back():
-    """numerics.mixed_relaxation = "initial" (step.initial_kernel_sum): the rows whose
-    support mixes lattices keep the density-invariance term, aimed at their particle's
-    kernel sum in the fill; "fill": only the rows that mixed in the fill do (their
-    target is "initial"'s, 0 elsewhere). At rest on the fill the term is zero there, so
-    the frozen block's pressure is the same as with the term left out ("off"); a
-    particle of such a row pushed towards the floor is pushed back harder than with
-    "off"."""
-    head, up, target, mixed = {}, {}, {}, None
-    for mode in ("off", "initial", "fill"):
-        raw = _frozen_block_raw("consistent", "interface", alpha_r=0.01, mixed_relaxation=mode)
-        scene, nbrs, step, particles, new = _frozen_pressure(raw)
+    """mixed_relaxation = "fill" (step.initial_kernel_sum): the rows whose support mixes
+    lattices in the fill keep the density-invariance term, aimed at their particle's
+    kernel sum in the fill. At rest on the fill the term is zero there, so the frozen
+    block's pressure is the same as with the term left out ("off"); a particle of such a
+    row pushed towards the floor is pushed back harder than with "off"."""
+    head, up, mixed = {}, {}, None
+    for mode in ("off", "fill"):
+        raw = _frozen_block_raw(alpha_r=0.01)
+        scene, nbrs, step, particles, new = _frozen_pressure(raw, mixed_relaxation=mode)
         nf = scene.facts.n_fluid
-        assert (scene.boundary.relax_target is None) == (mode == "off")
-        target[mode] = scene.boundary.relax_target
+        target = np.asarray(scene.boundary.relax_target)
         head[mode] = np.asarray(new.p[:nf]) / (1000.0 * 9.81) + np.asarray(particles.x[:nf, 1])
         x = np.asarray(particles.x[:nf])
         mixed = np.asarray(_mixed_rows(scene, particles, nbrs))
@@ -381,28 +374,17 @@ def test_mixed_relaxation_keeps_the_fill_exact_and_pushes_a_sunk_particle_back()
         assert mixed[k] and bool(_mixed_rows(scene, sunk, nbrs)[k])
         up[mode] = float(new.u[k, 1])
     assert 0 < mixed.sum() < len(mixed)
-    np.testing.assert_array_equal(
-        np.asarray(target["fill"]), np.where(mixed, np.asarray(target["initial"]), 0.0)
-    )
-    assert np.max(np.abs(head["initial"] - head["off"])) < 1e-9
+    np.testing.assert_array_equal(target > 0.0, mixed)  # the fill's mixed rows only
     assert np.max(np.abs(head["fill"] - head["off"])) < 1e-9
-    # after one step of 1 ms: 5.0 against 3.0 mm/s upwards (alpha_r = 0.01)
-    assert up["off"] > 0.0 and up["initial"] > 1.3 * up["off"] and up["fill"] > 1.3 * up["off"]
-
-
-def test_mixed_relaxation_needs_the_consistent_ppe():
-    raw = _frozen_block_raw("thesis", "interface", mixed_relaxation="initial")
-    with pytest.raises(config.ConfigError, match="numerics.mixed_relaxation"):
-        config.parse_config(raw)
+    assert up["off"] > 0.0 and up["fill"] > 1.3 * up["off"]  # after one step of 1 ms
 
 
 def _one_step_velocity(pressure_gradient: str):
-    """One step of water over a porous layer (eps0 = 0.5, thesis mode P = 0 on the top
-    row) from a jittered state, with the given pressure gradient: (u_new, plain) with
-    plain the rows in open water whose support holds one lattice (``mixed_lattice``)."""
+    """One step of water over a porous layer (eps0 = 0.5, P = 0 on the top row) from a
+    jittered state, with the given pressure gradient: (u_new, plain) with plain the rows
+    in open water whose support holds one lattice (``mixed_lattice``)."""
     raw = {
         "scene": {"name": "gradients", "dim": 2, "dx": D, "dt": 1e-3},
-        "numerics": {"pressure_gradient": pressure_gradient, "surface_pressure": "particle"},
         "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.4]}],
         "porous": [
             {"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.2], "eps0": 0.5, "d50": 0.01}
@@ -410,7 +392,10 @@ def _one_step_velocity(pressure_gradient: str):
         "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.3]}],
     }
     scene = build_scene(config.parse_config(raw))
-    nf, facts = scene.facts.n_fluid, scene.facts
+    facts = dataclasses.replace(
+        scene.facts, pressure_gradient=pressure_gradient, surface_offset=False
+    )
+    nf = facts.n_fluid
     # off the lattice by up to 0.05 d: on a uniform lattice sum_j V_j grad W_ij = 0 and
     # every form of the gradient is the same
     jitter = np.random.default_rng(0).uniform(-0.05 * D, 0.05 * D, (nf, 2))
@@ -423,21 +408,17 @@ def _one_step_velocity(pressure_gradient: str):
     return np.asarray(new.u[:nf]), np.asarray(plain)
 
 
-def test_interface_shifted_gradient_is_symmetric_in_open_water_and_shifted_elsewhere():
+def test_interface_shifted_gradient_is_symmetric_in_open_water_only():
     """pressure_gradient = "interface_shifted": the rows in open water on one lattice
-    move as with "interface" (the plain symmetric form there, as in a scene without
-    porous media), every other row as with "shifted" (the PPE does not depend on the
+    move as with the plain symmetric form (as in a scene without porous media), the
+    others by the renormalised minimum-pressure form (the PPE does not depend on the
     choice, only the corrector does)."""
     u_mix, plain = _one_step_velocity("interface_shifted")
-    u_shift, plain_s = _one_step_velocity("shifted")
-    u_sym, _ = _one_step_velocity("interface")
-    assert np.array_equal(plain, plain_s) and 0 < plain.sum() < len(plain)
-    scale = np.max(np.abs(u_shift))
-    # the two forms differ on both kinds of rows, so the comparisons below can fail
-    assert np.max(np.abs(u_shift - u_sym)[plain]) > 1e-3 * scale
-    assert np.max(np.abs(u_shift - u_sym)[~plain]) > 1e-3 * scale
-    assert np.allclose(u_mix[~plain], u_shift[~plain], rtol=0, atol=1e-12 * scale)
+    u_sym, _ = _one_step_velocity("plain")
+    assert 0 < plain.sum() < len(plain)
+    scale = np.max(np.abs(u_sym))
     assert np.allclose(u_mix[plain], u_sym[plain], rtol=0, atol=1e-12 * scale)
+    assert np.max(np.abs(u_mix - u_sym)[~plain]) > 1e-3 * scale
 
 
 def _step_with_relaxation(scene, particles, mode: str):
@@ -475,7 +456,7 @@ def test_a_still_3d_tank_stays_still_with_the_3d_default_kernel_width():
     Reference: water at rest stays at rest (speed 0). With the thesis' hk = 1.2 d the
     water next to the side walls starts moving and speeds up about e-fold every 0.05 s
     (108 mm/s at 0.3 s here, 7.7 % of sqrt(g H)); with the 3-D default
-    (``config.H_OVER_D_3D`` = 1.3) it peaks at 11 mm/s and decays. Bound: 2 % of
+    (``scheme.H_OVER_D_3D`` = 1.3) it peaks at 11 mm/s and decays. Bound: 2 % of
     sqrt(g H) (the 2-D hydrostatic case's bound is 1 % after 1 s).
     """
     raw = {
@@ -484,9 +465,8 @@ def test_a_still_3d_tank_stays_still_with_the_3d_default_kernel_width():
         "fluid": [{"shape": "box", "min": [0.0, 0.0, 0.0], "max": [0.12, 0.12, 0.2]}],
         "wall": [{"shape": "tank", "min": [0.0, 0.0, 0.0], "max": [0.12, 0.12, 0.2]}],
     }
-    cfg = config.parse_config(raw)
-    assert cfg.numerics.h_over_d == config.H_OVER_D_3D
-    scene = build_scene(cfg)
+    scene = build_scene(config.parse_config(raw))
+    assert scene.facts.h_over_d == scheme.H_OVER_D_3D
     nf = scene.facts.n_fluid
     speeds = []
 

@@ -20,7 +20,6 @@ def _raw(fluid, dim=2, porous=(), top=0.4):
     lo, hi = [0.0] * dim, [0.2] * (dim - 1) + [top]
     return {
         "scene": {"name": "profile", "dim": dim, "dx": D, "dt": 5e-4, "t_end": 0.1},
-        "numerics": {"h_over_d": 1.4} if porous else {},
         "fluid": [{"shape": "box", "min": a, "max": b} for a, b in fluid],
         "wall": [{"shape": "tank", "min": lo, "max": hi}],
         "porous": [

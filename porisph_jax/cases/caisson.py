@@ -1,4 +1,4 @@
-"""Case `caisson` (issue 5): the caisson breakwater, Case 1 and Case 2, against the steady
+"""Case `caisson`: the caisson breakwater, Case 1 and Case 2, against the steady
 Darcy-Forchheimer solver (``porisph_jax.seepage``) on the same section.
 
 Each case runs as the main job does (``job.run_config``: basins, gauges, assessment,
@@ -7,6 +7,9 @@ into ``runs/validate_caisson/dx<d>/<name>``); its metrics, from ``summary.json``
   (``level_max_deviation_<case>``: the largest instantaneous one, reported);
 - ``gauge_rms_<case>``, ``gauge_max_<case>``: SPH vs steady gauge heads [m];
 - ``exit_ratio_error_<case>``: |SPH / steady exit-zone mean |i| - 1|;
+- ``gradient_rms_<case>``: RMS over all porous markers of |i|_SPH - |i|_steady;
+  ``stray_above_<case>``: SPH markers above i_c farther than one support from every
+  steady cell above i_c (``assessment.gradient_field``);
 - ``sheet_pile_ratio_sph``, ``sheet_pile_ratio_steady``: Case 2 / Case 1 exit-zone
   mean |i| of each solver.
 Judged at ``judged_dx`` (10 mm, the issue's resolution; ``cases.run_case``); at other d
@@ -34,6 +37,8 @@ def _metrics(summary: dict, tag: str) -> dict:
         f"exit_mean_sph_{tag}": zone["sph"]["mean_abs"],
         f"exit_mean_steady_{tag}": zone["steady"]["mean_abs"],
         f"exit_ratio_error_{tag}": abs(zone["mean_abs_ratio"] - 1.0),
+        f"gradient_rms_{tag}": piping["gradient_field"]["rms"],
+        f"stray_above_{tag}": piping["gradient_field"]["stray_above"],
     }
 
 
@@ -63,6 +68,8 @@ def run(cfg, dx=None, progress=True, out_root: str | Path = "runs/validate_caiss
         thresholds[f"gauge_rms_{tag}"] = val["gauge_rms_max"]
         thresholds[f"gauge_max_{tag}"] = val["gauge_max_max"]
         thresholds[f"exit_ratio_error_{tag}"] = val["exit_ratio_error_max"]
+        thresholds[f"gradient_rms_{tag}"] = val["gradient_rms_max"]
+        thresholds[f"stray_above_{tag}"] = val["stray_above_max"]
     for solver in ("sph", "steady"):
         thresholds[f"sheet_pile_ratio_{solver}"] = val["sheet_pile_ratio_max"]
     checks = {k: metrics[k] <= v for k, v in thresholds.items()}

@@ -8,13 +8,12 @@ Metrics, over the frames of the last ``average_last`` seconds (time averages):
   |<Piezo_i> - head| [m], Piezo_i = P_i / (rho |g|) + z_i (METHOD.md §9, datum at the
   floor), <.> the time average of each particle's head over the frames;
 - also reported: the same head errors inside the material (z < its top), the worst
-  step's max |div U|, and the water-volume drift sum(m / rho_w) over the run.
-With ``uncorrected = true`` in ``[validation]`` the case runs a second time with
-``numerics.density_correction = false`` (the thesis' plain operators T2.38-T2.46) and
-reports the same metrics under ``metrics_uncorrected`` (reported, not judged). With
-``thesis_numerics = true`` it also runs with ``numerics.ppe_form = "thesis"`` and
-``pressure_gradient = "renormalised"`` (the numerics the caisson used before
-``docs/porous_interfaces.md``) and reports ``metrics_thesis_numerics`` (not judged).
+  step's max |div U|, and the drift of the water volume from the SPH density
+  (``step.water_volume``) over the run.
+With ``thesis = true`` in ``[validation]`` the case also runs with ``numerics.scheme =
+"thesis"`` (the seed thesis' method as written) and reports the same metrics under
+``metrics_thesis`` (not judged): the thesis' overestimate of the head inside the
+material (its §4.2) beside this code's scheme.
 """
 
 from __future__ import annotations
@@ -63,14 +62,7 @@ def measure(cfg, progress=True):
     return scene, result, metrics
 
 
-VARIANTS = {  # [validation] switch -> the overrides of the variant it also runs
-    "uncorrected": {"numerics.density_correction": False},
-    "thesis_numerics": {
-        "numerics.ppe_form": "thesis",
-        "numerics.pressure_gradient": "renormalised",
-        "numerics.mixed_relaxation": "off",  # a term of the consistent PPE only
-    },
-}
+VARIANTS = {"thesis": {"numerics.scheme": "thesis"}}  # [validation] switch -> overrides
 
 
 def run(cfg, dx=None, progress=True) -> dict:

@@ -1,7 +1,7 @@
 """Case `water_clock` (thesis §4.3): water drains through a suspended porous layer.
 
-Per variant eps0 (``[validation] variants``, each with its smoothing length
-``numerics.h_over_d``), from frames every ``output_every``:
+Per variant eps0 (``[validation] variants``; the kernel width follows from eps0,
+``scheme.h_over_d``), from frames every ``output_every``:
 - the wetting front: the median over columns of width d (that hold fluid inside or
   below the layer) of the lowest fluid particle's height, less half the pore water's
   spacing s = d / eps0^(1/D) (:func:`wetting_front`: a particle stands for a cell, so
@@ -137,14 +137,8 @@ def run(cfg, dx=None, progress=True) -> dict:
     job.enable_dtype(cfg)
     val = cfg.validation
     variants, scenes, results = {}, [], []
-    for eps0, t_ref, t_end, h_over_d in val["variants"]:
-        variant = cfg.override(
-            {
-                "porous[0].eps0": float(eps0),
-                "scene.t_end": float(t_end),
-                "numerics.h_over_d": float(h_over_d),
-            }
-        )
+    for eps0, t_ref, t_end in val["variants"]:
+        variant = cfg.override({"porous[0].eps0": float(eps0), "scene.t_end": float(t_end)})
         scene, result, metrics = run_variant(variant, float(t_ref), progress)
         variants[f"eps0={eps0}"] = metrics
         scenes.append(scene)
