@@ -96,7 +96,8 @@ REFERENCES = {
 }
 
 SUMMARY_COLUMNS = ["case", "reference", "metric (nearest its bound)", "value", "bound"]
-SUMMARY_COLUMNS += ["judged d [m]", "result", "run time [s]"]
+SUMMARY_COLUMNS += ["judged d [m]", "result", "run time [s]", "scheme"]
+PRE_SCHEME = "pre-scheme"  # a record made before numerics.scheme, on a per-case recipe
 
 
 def judged_dx(case: str) -> float | None:
@@ -126,7 +127,8 @@ def _nearest_bound(record: dict) -> tuple[str, float, float] | None:
 
 def summary(records: list[dict], judged=judged_dx) -> str:
     """One line per case: its float64 record at the judged d (``judged(case)``), the
-    judged metric nearest its bound, the result and the run time (``cases.record_seconds``)."""
+    judged metric nearest its bound, the result, the run time (``cases.record_seconds``)
+    and the scheme it ran (:data:`PRE_SCHEME` for a record older than the scheme)."""
     from porisph_jax import cases
 
     rows = []
@@ -142,6 +144,7 @@ def summary(records: list[dict], judged=judged_dx) -> str:
         rows.append(
             [case, REFERENCES.get(case, ""), name, _fmt(value), _fmt(bound), r["dx"]]
             + [verdict(r["passed"]), f"{cases.record_seconds(r):.0f}"]
+            + [r.get("scheme", PRE_SCHEME)]
         )
     return markdown(SUMMARY_COLUMNS, rows)
 

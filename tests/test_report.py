@@ -43,7 +43,9 @@ def test_summary_is_one_line_per_case_at_its_judged_d_with_the_metric_nearest_it
     single = _record("a", "float32", 0.003, 0.005, True)  # float32: not the summary's line
     text = report.summary([coarse, fine, single], judged=lambda case: 0.01)
     rows = [line for line in text.splitlines() if line.startswith("| a |")]
-    assert rows == ["| a |  | err | 0.004 | 0.005 | 0.01 | pass | 3 |"]
+    assert rows == ["| a |  | err | 0.004 | 0.005 | 0.01 | pass | 3 | pre-scheme |"]
+    fine["scheme"] = "porisph"  # a record says the scheme it ran
+    assert "| pass | 3 | porisph |" in report.summary([fine], judged=lambda case: 0.01)
 
 
 def test_summary_takes_the_judged_d_from_the_case_config():

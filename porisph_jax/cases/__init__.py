@@ -156,6 +156,7 @@ def record(cfg, scene, result, metrics: dict, thresholds: dict, checks: dict, so
         "dx": cfg.scene.dx,
         "dt": cfg.scene.dt,
         "dtype": cfg.scene.dtype,
+        "scheme": cfg.numerics.scheme,
         "n_particles": scene.facts.n_particles,
         "n_fluid": scene.facts.n_fluid,
         "steps": result.steps,

@@ -80,6 +80,7 @@ def run(cfg, dx=None, progress=True, out_root: str | Path = "runs/validate_caiss
         "dx": cfg1.scene.dx,
         "dt": cfg1.scene.dt,
         "dtype": cfg1.scene.dtype,
+        "scheme": cfg1.numerics.scheme,
         "n_particles": s1["n_particles"],
         "n_fluid": s1["n_fluid"],
         "steps": s1["solver"]["steps"],
