@@ -91,7 +91,7 @@ def behind_walls(normal, big_h, pairs, boundary, facts):
     particle at the wetting front beside a side wall is covered by the wall particles
     below it in its cone of radius sqrt(2) H_i (31 mm at eps = 0.4, hk = 1.4 d), takes a
     PPE pressure instead of the surface's and is pushed down ahead of the front
-    (``water_clock``, docs/kernel_width.md). A particle on a floor (n_i down) or
+    (``water_clock``). A particle on a floor (n_i down) or
     against a wall (n_i into it) is still covered.
     """
     nf = facts.n_fluid

@@ -246,7 +246,7 @@ def relaxed_rows(interior, near_surface, ksum, ksum_ref, mode: str):
     "compressed": also the interior rows next to the surface whose kernel sum is above
     s0, which a cut support cannot explain: they are compressed, and the term pushes
     them apart. Without it the layers under a surface at rest slide into the gaps of
-    the ones below (``docs/at_rest.md``, the 3-D partition) and the level sinks.
+    the ones below (the 3-D partition) and the level sinks.
     """
     if mode == "compressed":
         return interior & (~near_surface | (ksum > ksum_ref))

@@ -12,7 +12,7 @@ into ``runs/validate_caisson/dx<d>/<name>``); its metrics, from ``summary.json``
   steady cell above i_c (``assessment.gradient_field``);
 - ``sheet_pile_ratio_sph``, ``sheet_pile_ratio_steady``: Case 2 / Case 1 exit-zone
   mean |i| of each solver.
-Judged at ``judged_dx`` (10 mm, the issue's resolution; ``cases.run_case``); at other d
+Judged at ``judged_dx`` (10 mm; ``cases.run_case``); at other d
 reported.
 """
 

@@ -1,4 +1,4 @@
-"""Case `dam_break`: Koshizuka & Oka (1996) surge front (core-solver issue).
+"""Case `dam_break`: Koshizuka & Oka (1996) surge front.
 
 The front is the largest x of the fluid particles within 3 d of the floor (the surge
 tip along the floor, as the experiment's front is read), sampled every output interval.

@@ -9,8 +9,8 @@ coefficients Cr, a, b are evaluated here from the formulas of METHOD.md §1 (Du 
 alpha, beta), in numpy, and the ODE is integrated by RK4 at dt / 50, independently of
 the solver. Metrics per variant (eps0, d50):
 - ``terminal_error``: |U_sph(t_end) - U_ref| / U_ref, U_sph the mean Darcy velocity
-  along gravity, U_ref = U_inf (the Darcy limit g / a for the stiff variant, as the
-  issue asks; the two differ by b g / a^2 ~ 1e-4 there);
+  along gravity, U_ref = U_inf (the Darcy limit g / a for the stiff variant; the
+  two differ by b g / a^2 ~ 1e-4 there);
 - ``history_error``: max over the output times of |U_sph(t) - U_ode(t)| / U_inf.
 """
 

@@ -1,4 +1,4 @@
-"""Case `hydrostatic` / `hydrostatic_3d`: water at rest in a tank (core-solver issue).
+"""Case `hydrostatic` / `hydrostatic_3d`: water at rest in a tank.
 
 Metrics, all against the analytic rho g (H - z) with H the initial water depth:
 - ``pressure_rms``: RMS over fluid particles of P - rho g (H - z), divided by rho g H,
@@ -9,8 +9,7 @@ Metrics, all against the analytic rho g (H - z) with H the initial water depth:
   d of the highest fluid particle, between t = 0 and the end [m].
 The tank walls reach the water level: with walls higher than the water, the fluid in
 the corner between a wall and the free surface is not at rest (the wall particles
-above the surface see the fluid below them), which the closing note of the issue
-records as an open limitation.
+above the surface see the fluid below them), an open limitation.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ spacing at which water fills the pores), 0 in a column without fluid. eta_SPH is
 linearly interpolated from the column centres to the measured x positions.
 ``eta_rms_t<T>``: RMS over the measured points of eta_SPH - eta_measured [m] at each
 compared time T; ``eta_rms``: the largest of those with T >= ``judged_from`` (judged only
-at the issue's d = 5 mm: ``judged_dx``; at other d reported); ``volume_drift`` of
+at d = 5 mm: ``judged_dx``; at other d reported); ``volume_drift`` of
 sum(m / rho_w). Each time is compared with the output frame nearest it (its offset is
 recorded; 0 where the time step divides it). The experiment's gate took ~0.1 s to open,
 which the model (an instantaneous release) does not represent: early profiles lag

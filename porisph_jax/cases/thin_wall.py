@@ -1,4 +1,4 @@
-"""Cases `thin_wall_partition`, `thin_wall_gap`, `thin_wall_3d` (thin-wall issue, §8).
+"""Cases `thin_wall_partition`, `thin_wall_gap`, `thin_wall_3d` (§8).
 
 Water at rest on the sides of a thin wall. Metrics:
 - ``crossings``: fluid particles whose move crossed the thin wall, summed over every
@@ -13,8 +13,7 @@ Water at rest on the sides of a thin wall. Metrics:
   sum above a column centre falls to half its full value) averaged over columns about
   d wide tiling the range, time-averaged over the last ``average_last`` s; the worst side
   is judged. Also reported: ``levels_columns`` / ``level_error_columns``, the same
-  from the highest particle of each column plus d/2 (the top of its cell), the
-  judged level until session 26. Both read the top of the laid blocks exactly
+  from the highest particle of each column plus d/2 (the top of its cell). Both read the top of the laid blocks exactly
   (tests/test_cases.py), but the column tops read low once the top layer is no
   longer on its lattice: a column whose top-layer particle has moved into the
   next column reads the layer below. In 3-D 27 % of the columns did (thin_wall_3d,
@@ -27,7 +26,7 @@ Water at rest on the sides of a thin wall. Metrics:
   from hydrostatic (as ``porous_column`` averages heads); the worst side is judged
   where a threshold is given (``thin_wall_partition``). The instantaneous state is not
   at rest at 5 s: with slip walls and nu = 1e-6 nothing physical damps the sloshing
-  the dam breaks leave (docs/at_rest.md, "The partition judged on its state at rest"),
+  the dam breaks leave,
   so the instantaneous pressure error is reported, not judged;
 - ``pressure_rms``: per side, the RMS over its particles of P - rho g (H - z), over
   rho g H, at each frame, averaged over the frames. Also reported: each side's mean

@@ -17,13 +17,11 @@ Per variant eps0 (``[validation] variants``; the kernel width follows from eps0,
   variant, not judged): ``water_left_surface``, the depth from the surface particles
   (``hydrostatic.surface_height`` minus the material top), the judged measure until
   it was seen to move by 3-5 mm from one 5 ms frame to the next around the arrival
-  (the tolerance is 5 mm; docs/kernel_width.md);
+  (the tolerance is 5 mm);
 - ``volume_drift``: |V_end - V_0| / V_0 of the water volume sum(m / rho_w) over the run.
 Also reported, not judged: ``arrival_time_centres`` and ``water_left_centres``, the same
-with the front at the lowest particles' centres (the judged measure until session 31,
-which read the water left 7.3 mm short at eps0 = 0.4, d = 10 mm: by the time the
-median centre reaches the bottom, half the front's cells have passed it;
-docs/kernel_width.md).
+with the front at the lowest particles' centres (by the time the median centre
+reaches the bottom, half the front's cells have passed it).
 The drip of single particles ahead of the front is what the median over columns
 ignores (one column's lowest particle is one particle; the median needs half the
 columns wetted).
