@@ -23,14 +23,16 @@ For each geometry the critical level difference dH_c (mean |i| = i_c) is found b
 secant method on dH (the mean grows nearly in proportion to dH: two or three batched
 solves). :func:`gradients` gives d(mean |i|)/d(dH, alpha, beta, z_tip) by forward-mode
 differentiation through the Picard iteration, the tip through a partly open face
-(:func:`closure`). The chosen design is the least total pile
-length whose F is at least
-``target_safety`` at ``level_difference`` (ties: the larger F).
+(:func:`closure`). The chosen design is the least total pile length whose F is at
+least ``target_safety`` at ``level_difference`` (ties: the larger F); its neighbours
+are the next tips of the same layout and positions (:func:`neighbours`), which
+:func:`sph_check` runs as SPH jobs.
 
 Batching: every design of the study has the grid of the section without piles; a pile
 only closes the east faces of the cells it crosses (``seepage.pile_cuts``, an (nz, nx)
 bool array per geometry) and dH only moves the head on the faces to the higher water,
-so the solves run as one ``jax.vmap`` over (cuts, dH) arrays (:func:`batch_measures`).
+so the solves run as ``jax.vmap`` over (cuts, dH) arrays (:func:`batch_measures`), in
+batches of one design per geometry (one compiled function per study, :func:`evaluate`).
 """
 
 from __future__ import annotations
