@@ -361,7 +361,9 @@ def gradients(study: Study, geom: Geometry, dh: float, tol=TOL, cg_rtol=CG_RTOL)
     geometry with piles) of one design by forward-mode differentiation through the
     Picard iteration (and its CG solves), with the mean. The tip enters through
     :func:`closure` (a partly open face): the mean is smooth in z_tip inside a cell and
-    has a kink where the tip crosses a grid face, so differentiate at a tip inside one."""
+    has a kink where the tip crosses a grid face, so differentiate at a tip inside one.
+    With the tip and top on grid faces the mean is the study's (``seepage.pile_cuts``);
+    between them a pile covers part of a face where the study's closes the whole."""
     p, h, g = study.problem, study.grid.h, study.section.g
     columns = jnp.asarray(pile_columns(study, geom) if geom.xs else np.zeros(study.grid.nx, bool))
     zc = jnp.asarray(study.grid.z)
