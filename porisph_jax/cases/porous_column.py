@@ -13,7 +13,8 @@ Metrics, over the frames of the last ``average_last`` seconds (time averages):
 With ``thesis = true`` in ``[validation]`` the case also runs with ``numerics.scheme =
 "thesis"`` (the seed thesis' method as written) and reports the same metrics under
 ``metrics_thesis`` (not judged): the thesis' overestimate of the head inside the
-material (its §4.2) beside this code's scheme.
+material (its §4.2) beside this code's scheme; a variant that stops reports why
+(``stopped``) and the case is judged on the scheme's run.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from porisph_jax.cases import record, simulate_case
 from porisph_jax.cases.hydrostatic import surface_height
 from porisph_jax.gauges import piezometric_head
 from porisph_jax.scene import build_scene
+from porisph_jax.simulate import SimulationError
 
 
 def measure(cfg, progress=True):
@@ -78,9 +80,14 @@ def run(cfg, dx=None, progress=True) -> dict:
     checks = {k: metrics[k] <= thresholds[k] for k in thresholds}
     out = record(cfg, scene, result, metrics, thresholds, checks, job.stats_summary(result, scene))
     for tag, overrides in VARIANTS.items():  # reported, not judged (module docstring)
-        if val.get(tag, False):
+        if not val.get(tag, False):
+            continue
+        try:
             _, var_result, var_metrics = measure(cfg.override(overrides), progress)
-            out[f"metrics_{tag}"] = var_metrics
-            out[f"solver_{tag}"] = job.stats_summary(var_result, scene)
-            out[f"wall_s_{tag}"] = var_result.wall_s
+        except SimulationError as err:  # a comparison that stops is reported as such
+            out[f"metrics_{tag}"] = {"stopped": str(err)}
+            continue
+        out[f"metrics_{tag}"] = var_metrics
+        out[f"solver_{tag}"] = job.stats_summary(var_result, scene)
+        out[f"wall_s_{tag}"] = var_result.wall_s
     return out
