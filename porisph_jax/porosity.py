@@ -5,7 +5,7 @@ Every fluid particle gets, each step, from the porous markers within its support
 
     eps_i = 1 - sum_p (1 - eps0_p) W_ip V_p / (s0 - Sw_i),  Sw_i = sum_{wall q} W_iq V_q
 
-(§2 with several materials; s0 is the lattice kernel sum, see :func:`porosity`; Sw is
+(§2 with several materials; s0 is the markers' lattice kernel sum, :func:`marker_s0`; Sw is
 summed over wall markers on the porous markers' lattice, see ``scene``), the
 marker-weighted grain diameter and resistance coefficients, and from them
 
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
-from porisph_jax import marker_grid, operators
+from porisph_jax import kernels, marker_grid, operators
 from porisph_jax.state import Materials, Params, PorousMarkers, SceneFacts, _pytree
 
 Array = jax.Array
@@ -81,17 +81,26 @@ def material_fraction(x_f, markers: PorousMarkers, facts: SceneFacts):
     ``gauges``)."""
     props = jnp.stack([(1.0 - markers.wall) * markers.vol, markers.wall * markers.vol], -1)
     sums = marker_grid.sums(x_f, markers.grid, props, facts.h, facts.dim)
-    return _wall_normalised(sums[:, 0], sums[:, 1], facts.lattice_sum)
+    return _wall_normalised(sums[:, 0], sums[:, 1], marker_s0(markers, facts))
+
+
+def marker_s0(markers: PorousMarkers, facts: SceneFacts) -> float:
+    """s0 of §2: the kernel sum sum_p V_p W_ip of a full support of the markers' lattice
+    (spacing s = d / marker_refine), ``kernels.lattice_sum(D, hk / s)``: 1.00017 in 2D at
+    hk = 1.2 d, 1.00005 at 1.4 d (markers at d / 2). Not the fluid lattice's sum (0.99976
+    and 1.00208 there): with that, eps deep inside a material of eps0 = 0.4 reads 0.39975
+    at 1.2 d and 0.40124 at 1.4 d, and the drag a (~ (1 - eps)^2 / eps^3) 1-2 % off."""
+    return kernels.lattice_sum(facts.dim, facts.h / markers.grid.spacing)
 
 
 def porosity(solid_sum, wall_sum, s0: float, eps_floor):
     """eps_i = 1 - solid_i / (s0 - Sw_i), clipped into [eps_floor, 1] (§2, T3.26).
 
-    [beyond the thesis] normalised by the lattice kernel sum s0 (``kernels.
-    lattice_sum``, 0.99976 in 2D) instead of 1, so that a fluid particle deep inside a
-    material gets eps0 to rounding, not eps0 + 2.4e-4 (1 - eps0). The floor (the
-    smallest eps0 of the scene) keeps a particle next to a wall corner, where s0 - Sw
-    is small, from an eps below any material's.
+    [beyond the thesis] normalised by the markers' lattice kernel sum s0
+    (:func:`marker_s0`) instead of 1, so that a fluid particle deep inside a material
+    gets eps0 to within the markers' ripple, 3e-4 (1 - eps0), at any kernel width. The
+    floor (the smallest eps0 of the scene) keeps a particle next to a wall corner, where
+    s0 - Sw is small, from an eps below any material's.
     """
     return jnp.clip(1.0 - _wall_normalised(solid_sum, wall_sum, s0), eps_floor, 1.0)
 
@@ -162,7 +171,7 @@ def coefficients(eps, sums, params: Params) -> Medium:
 def medium(x_f, markers, params: Params, facts: SceneFacts) -> Medium:
     """The porous medium seen by the fluid particles at ``x_f`` this step (§1-2)."""
     sums = marker_sums(x_f, markers, params.materials, facts)
-    s0 = facts.lattice_sum
+    s0 = marker_s0(markers, facts)
     eps = porosity(sums[:, 0], sums[:, 6], s0, jnp.min(params.materials.eps0))
     return coefficients(eps, sums, params)
 

@@ -35,7 +35,9 @@ def _medium(scene):
     return scene_medium(scene.particles.x, scene.boundary, scene.params, scene.facts)
 
 
-SUPPORT = 2.4 * D
+def _support(scene) -> float:
+    """The kernel support 2 hk of a scene [m] (hk widened for a low eps0, ``scheme``)."""
+    return 2.0 * scene.facts.h
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +53,10 @@ def test_porosity_is_one_in_open_water_and_eps0_deep_inside(layered):
     x = np.asarray(scene.particles.x[: scene.facts.n_fluid])
     eps = np.asarray(medium.eps)
     z = x[:, 1]
-    open_water = z > 0.15 + SUPPORT
-    deep = z < 0.15 - SUPPORT
-    assert open_water.sum() > 100 and deep.sum() > 100
+    support = _support(scene)
+    open_water = z > 0.15 + support
+    deep = z < 0.15 - support
+    assert open_water.sum() > 100 and deep.sum() > 50
     assert np.all(eps[open_water] == 1.0)
     np.testing.assert_allclose(eps[deep], 0.4, atol=2e-3)
     # the transition is monotone in height and stays within [eps0, 1]
@@ -68,7 +71,8 @@ def test_material_fraction_is_one_inside_a_half_at_the_surface_and_zero_outside(
     x = scene.particles.x
     chi = np.asarray(porosity.material_fraction(x[: facts.n_fluid], scene.boundary.porous, facts))
     z = np.asarray(x[: facts.n_fluid, 1])
-    deep, above = z < 0.15 - SUPPORT, z > 0.15 + SUPPORT
+    support = _support(scene)
+    deep, above = z < 0.15 - support, z > 0.15 + support
     np.testing.assert_allclose(chi[deep], 1.0, atol=5e-3)
     assert np.all(chi[above] == 0.0)
     # the first fluid row on either side of the surface: chi straddles 1/2
@@ -82,8 +86,9 @@ def test_porosity_next_to_a_wall_is_eps0(layered):
     scene, medium = layered
     x = np.asarray(scene.particles.x[: scene.facts.n_fluid])
     eps = np.asarray(medium.eps)
-    near_wall = (x[:, 1] < 0.15 - SUPPORT) & (
-        (x[:, 0] < SUPPORT) | (x[:, 0] > 0.2 - SUPPORT) | (x[:, 1] < SUPPORT)
+    support = _support(scene)
+    near_wall = (x[:, 1] < 0.15 - support) & (
+        (x[:, 0] < support) | (x[:, 0] > 0.2 - support) | (x[:, 1] < support)
     )
     assert near_wall.sum() > 20
     np.testing.assert_allclose(eps[near_wall], 0.4, atol=3e-3)
@@ -175,8 +180,9 @@ def test_constant_and_factor_overrides_and_two_materials():
     medium = _medium(scene)
     x = np.asarray(scene.particles.x[: scene.facts.n_fluid])
     z = x[:, 1]
-    deep_lower = z < 0.12 - SUPPORT
-    deep_upper = (z > 0.12 + SUPPORT) & (z < 0.3 - SUPPORT)
+    support = _support(scene)
+    deep_lower = z < 0.12 - support
+    deep_upper = (z > 0.12 + support) & (z < 0.3 - support)
     assert deep_lower.sum() > 10 and deep_upper.sum() > 10
     _, a1, b1 = reference_coefficients(0.4, 0.01, 1e-6, 0.34)
     alpha_dp1, _ = porosity.du_plessis(jnp.array(0.4))
@@ -252,3 +258,17 @@ def test_ergun_in_openfoam_form_is_alpha_150_beta_1_75():
     d = 150.0 * (1 - eps0) ** 2 / (eps0**3 * d50**2)
     f = 3.5 * (1 - eps0) / (eps0**3 * d50)
     assert porosity.from_darcy_forchheimer(d, f, eps0, d50) == pytest.approx((150.0, 1.75))
+
+
+@pytest.mark.parametrize("eps0", [0.5, 0.4])  # hk = 1.2 d, and widened to 1.4 d
+def test_porosity_deep_inside_is_eps0_at_the_scenes_kernel_width(eps0):
+    """Normalised by the markers' own lattice sum (``porosity.marker_s0``), not the fluid
+    lattice's (1.00208 against 1.00005 at 1.4 d: eps would read 0.40124)."""
+    mat = {"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.15], "eps0": eps0, "d50": 0.01}
+    scene = _scene([mat])
+    eps = np.asarray(_medium(scene).eps)
+    x = np.asarray(scene.particles.x[: scene.facts.n_fluid])
+    s = _support(scene)
+    inner = (x[:, 0] > s) & (x[:, 0] < 0.2 - s) & (x[:, 1] > s) & (x[:, 1] < 0.15 - s)
+    assert inner.sum() > 20
+    np.testing.assert_allclose(eps[inner], eps0, atol=3e-4 * (1.0 - eps0))  # the ripple
