@@ -327,7 +327,7 @@ def warm_start(x0, b, rhs):
     solver's warm start from the previous pressure, unchanged bit for bit); a derivative
     system starts from x0 scaled to its rhs' component along b, so its initial residual
     is of the size of its own rhs (warm-started from x0 itself, a small tangent needed
-    ~5 times the iterations, ``docs/calibration.md``).
+    ~5 times the iterations).
     """
     bb = jnp.vdot(b, b)
     ok = bb > 0.0
