@@ -154,7 +154,7 @@ PRECISION_COLUMNS += ["verdict float64 / float32"]
 
 
 def precision_table(records: list[dict]) -> str:
-    """float32 against float64: per case and d run in both,
+    """float32 against float64: per case and d run in both on the same scheme,
     each thresholded metric's value in both, their difference and the two verdicts
     ("not judged" where the case does not judge it), then the case's verdict; a row
     whose verdicts differ is marked **differs**."""
@@ -164,6 +164,8 @@ def precision_table(records: list[dict]) -> str:
         r32 = by_key.get((case, dx, "float32"))
         if dtype != "float64" or r32 is None:
             continue
+        if r32.get("scheme", PRE_SCHEME) != r64.get("scheme", PRE_SCHEME):
+            continue  # records of different numerics compare nothing
         for k in r64.get("thresholds", {}):
             if k not in r32.get("metrics", {}):
                 continue
