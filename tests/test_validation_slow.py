@@ -15,7 +15,7 @@ KNOWN_FAILURES = {  # measured on the scheme (benchmarks/results/<case>_dx0.01.j
     # and the pile after the fill, which the consistent PPE leaves without density term)
     "porous_column": "head_mean_error 4.3 mm > 3 mm, head_max_error 13.9 mm > 10 mm",
     "sheet_pile_column": "head_mean_error 3.8 mm > 3 mm, head_max_error 11.4 mm > 10 mm",
-    "porous_block_at_rest": "head_max_error 12.3 mm > 10 mm (mean 2.9 mm passes)",
+    "porous_block_at_rest": "head_max_error 12.2 mm > 10 mm (mean 2.8 mm passes)",
 }
 CASES = [
     "hydrostatic",
