@@ -79,7 +79,6 @@ def test_the_markers_xdmf_parses_and_names_the_marker_arrays(tmp_path):
     raw = _tank(
         porous=[{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.08], "eps0": 0.5, "d50": 0.01}]
     )
-    raw["numerics"]["h_over_d"] = 1.3
     cfg = parse_config(raw)
     scene = build_scene(cfg)
     x = np.asarray(scene.particles.x)
