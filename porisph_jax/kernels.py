@@ -3,7 +3,7 @@
 ``W(r) = sigma_D (1 - 1.5 q^2 + 0.75 q^3)`` for q < 1, ``sigma_D 0.25 (2 - q)^3`` for
 1 <= q < 2, 0 beyond, with q = r / hk and sigma_2 = 10 / (7 pi hk^2),
 sigma_3 = 1 / (pi hk^3). The support radius is 2 hk = 2.4 d (hk = 1.2 d, the thesis'
-value; ``numerics.h_over_d`` changes it, :attr:`SceneFacts.h`).
+value; ``scheme.h_over_d`` widens it for low porosity, :attr:`SceneFacts.h`).
 """
 
 from __future__ import annotations

@@ -79,7 +79,7 @@ def test_face_sum_is_twice_a_half_filled_lattice_at_its_face(dim, h_over_d):
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("h_over_d", [1.2, 1.9, 2.5])
 def test_lattice_sums_cover_a_wider_kernel(dim, h_over_d):
-    """The lattice sum and moment of hk = h_over_d d (``numerics.h_over_d``) against a
+    """The lattice sum and moment of hk = h_over_d d (``scheme.h_over_d``) against a
     brute-force sum over a lattice wider than the support, at spacings d (open water)
     and d / 0.2^(1/D) (pore water of eps0 = 0.2)."""
     d = 0.01
