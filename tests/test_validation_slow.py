@@ -8,7 +8,6 @@ import pytest
 
 from porisph_jax import cases
 
-
 KNOWN_FAILURES = {  # measured on the scheme (benchmarks/results/<case>_dx0.01.json)
     # water in a porous layer comes to rest with its heads a little past the bounds (the
     # cause is open; a candidate: the rows where the pore lattice comes to meet the walls

@@ -13,8 +13,9 @@ Water at rest on the sides of a thin wall. Metrics:
   sum above a column centre falls to half its full value) averaged over columns about
   d wide tiling the range, time-averaged over the last ``average_last`` s; the worst side
   is judged. Also reported: ``levels_columns`` / ``level_error_columns``, the same
-  from the highest particle of each column plus d/2 (the top of its cell). Both read the top of the laid blocks exactly
-  (tests/test_cases.py), but the column tops read low once the top layer is no
+  from the highest particle of each column plus d/2 (the top of its cell). Both read
+  the top of the laid blocks exactly (tests/test_cases.py), but the column tops read
+  low once the top layer is no
   longer on its lattice: a column whose top-layer particle has moved into the
   next column reads the layer below. In 3-D 27 % of the columns did (thin_wall_3d,
   the last 0.5 s), and the column tops read 15.9 mm low where the kernel level,
