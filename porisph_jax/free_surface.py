@@ -69,8 +69,13 @@ def detect(vol_all, pairs, eps_rows, facts, geometry: SurfaceGeometry | None = N
     """Boolean (R,) free-surface flag for the fluid rows (§7).
 
     ``boundary``: the scene's ``Boundary``, needed with ``facts.surface_wall_cover ==
-    "behind"`` (:func:`behind_walls`); unused otherwise.
+    "behind"`` (the scheme's, :func:`behind_walls`) in a scene with walls.
     """
+    if facts.surface_wall_cover == "behind" and facts.n_wall > 0 and boundary is None:
+        raise ValueError(
+            "free_surface.detect: a scene with walls needs its boundary (the cover rule "
+            "reads the walls' surfaces): pass boundary=scene.boundary"
+        )
     geometry = geometry if geometry is not None else surface_geometry(vol_all, pairs)
     with jax.named_scope(SCOPE):
         big_h = facts.h / eps_rows ** (1.0 / facts.dim)
