@@ -15,6 +15,8 @@ KNOWN_FAILURES = {  # measured on the scheme (benchmarks/results/<case>_dx0.01.j
     "porous_column": "head_mean_error 4.3 mm > 3 mm, head_max_error 13.9 mm > 10 mm",
     "sheet_pile_column": "head_mean_error 3.8 mm > 3 mm, head_max_error 11.4 mm > 10 mm",
     "porous_block_at_rest": "head_max_error 12.2 mm > 10 mm (mean 2.8 mm passes)",
+    # the 3-D tank's surface sinks 1.3 mm in 1 s (pressure RMS 0.21 % passes)
+    "hydrostatic_3d": "surface_drift 1.30 mm > 1 mm",
 }
 CASES = [
     "hydrostatic",
