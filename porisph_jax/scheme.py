@@ -28,7 +28,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from porisph_jax import kernels
+from porisph_jax.state import coarse_grid_shape
 
 H_OVER_D_2D = 1.2  # the thesis' hk / d
 # [beyond the thesis] 3-D scenes at 1.3 d: at 1.2 d the water next to the side walls of a
@@ -88,8 +91,6 @@ def of(cfg) -> Scheme:
 def pore_moment(eps0: float, h_over_d: float, dim: int) -> float:
     """c of the pore water's lattice, spacing d / eps0^(1/D), for hk = h_over_d d
     (``kernels.lattice_moment_at``, in units d = 1)."""
-    import numpy as np
-
     spacing = eps0 ** (-1.0 / dim)
     return float(kernels.lattice_moment_at(np.asarray(spacing), h_over_d, dim, 1.0))
 
@@ -145,7 +146,5 @@ def coarse_cell(box, dx: float) -> int:
 
 
 def n_coarse(box, dx: float, cell: int) -> int:
-    """Coarse cells over the box (0 without them)."""
-    if not cell:
-        return 0
-    return math.prod(max(1, math.ceil(b / (cell * dx) - 1e-9)) for b in box)
+    """Coarse cells over the box (0 without them), as ``SceneFacts.n_coarse``."""
+    return math.prod(coarse_grid_shape(box, cell * dx)) if cell else 0

@@ -42,6 +42,11 @@ class _Replace:
         return dataclasses.replace(self, **kwargs)
 
 
+def coarse_grid_shape(box, size: float) -> tuple[int, ...]:
+    """Cells per dimension of a grid of cells of edge ``size`` [m] covering ``box``."""
+    return tuple(max(1, math.ceil(b / size - 1e-9)) for b in box)
+
+
 @dataclass(frozen=True)
 class SceneFacts:
     """Static, hashable facts of a scene: they select which terms are traced.
@@ -115,7 +120,7 @@ class SceneFacts:
     @property
     def coarse_shape(self) -> tuple[int, ...]:
         """Cells of the coarse grid per dimension (``coarse_cell`` d each, over the box)."""
-        return tuple(max(1, math.ceil(b / self.coarse_size - 1e-9)) for b in self.box)
+        return coarse_grid_shape(self.box, self.coarse_size)
 
     @property
     def n_coarse(self) -> int:
