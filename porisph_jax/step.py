@@ -291,8 +291,10 @@ def relaxation(loc: Local, surf: Surface, boundary, facts) -> Relaxation:
         deep = interior & ~near_surface
     else:
         relax = deep = jnp.ones((nf,), bool)
-    mixed = mixed_lattice(loc.vol_f, loc.vol_all, pairs) if facts.porous else None
-    if facts.porous and facts.ppe_form == "consistent":
+    consistent = facts.ppe_form == "consistent"
+    uses_mixed = consistent or facts.pressure_gradient == "interface_shifted"
+    mixed = mixed_lattice(loc.vol_f, loc.vol_all, pairs) if facts.porous and uses_mixed else None
+    if facts.porous and consistent:
         dropped = mixed  # s0 is not the kernel sum where lattices meet
         if facts.mixed_relaxation == "fill":  # the fill's own kernel sum, where kept
             keep = mixed & (boundary.relax_target > 0.0)
