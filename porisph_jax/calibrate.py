@@ -29,7 +29,9 @@ exact derivative is dominated by the sensitivity of the splash to its events (su
 flags, clamps, rebuilds): there dr/dbeta by forward mode is 270 where the differences
 give 56, 6.5 and 5.6 at the steps 1e-3, 0.03 and 0.1 (d = 15 mm, 0.8 s), so
 Gauss-Newton on the exact derivative finds no descent; the misfit itself varies
-smoothly on the 10 % scale.
+smoothly on the 10 % scale. With several devices visible, the 2K runs of a difference
+Jacobian are one vmap batch spread over them (``porisph_jax.devices``); on one device
+they run one after another.
 
 :func:`calibrate` returns the fitted values, the sensitivities at the optimum (the
 Jacobian, the gradient, the Gauss-Newton standard errors) and the misfit history.
@@ -47,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from porisph_jax import devices as devs
 from porisph_jax import differentiable as dj
 from porisph_jax import xla_options
 from porisph_jax.config import ConfigError
@@ -347,6 +350,32 @@ def make_residuals(model: dj.Model, obs: Observations):
     return residuals
 
 
+def make_batch_residuals(model: dj.Model, obs: Observations):
+    """``residuals_b(thetas) -> (r (B, M), stats)``: the weighted residuals at every row
+    of ``thetas`` (B, K), one batch (``Model.batch_outputs``, every output B first)."""
+    observed, factors = residual_weights(obs)
+    times = model.times
+
+    def residuals_b(thetas):
+        out = model.batch_outputs(thetas)
+        m = jax.vmap(lambda rec: model_values(rec, times, obs))(out.records)
+        return jnp.asarray(factors, m.dtype) * (m - jnp.asarray(observed, m.dtype)), out.stats
+
+    return residuals_b
+
+
+def fd_points(z: np.ndarray, step: float) -> np.ndarray:
+    """(2K, K) the points z + step e_k (rows 0..K-1) and z - step e_k (rows K..2K-1)."""
+    shift = step * np.eye(len(z))
+    return np.concatenate([z + shift, z - shift])
+
+
+def fd_columns(r_points: np.ndarray, step: float) -> np.ndarray:
+    """(M, K) the central differences of the residuals (2K, M) at :func:`fd_points`."""
+    k = r_points.shape[0] // 2
+    return ((r_points[:k] - r_points[k:]) / (2.0 * step)).T
+
+
 def make_misfit(model: dj.Model, obs: Observations):
     """``misfit(theta) -> (F, stats)``, F = 1/2 |r|^2."""
     residuals = make_residuals(model, obs)
@@ -538,11 +567,14 @@ def calibrate(
     checkpoint: str = "chunk",
     jacobian: str = "forward",
     fd_step: float = 0.1,
+    devices=None,
 ) -> CalibrationResult:
     """Fit ``keys`` (default ``obs.parameters``) of ``scene`` to ``obs`` (module docstring).
 
     jacobian: "forward" (``jax.jacfwd``) or "fd" (central differences of step
-    ``fd_step`` in ln theta; Gauss-Newton only, module docstring).
+    ``fd_step`` in ln theta; Gauss-Newton only, module docstring). devices: what the
+    difference Jacobian's 2K runs are spread over (default: every visible device; on
+    one device they run one after another).
 
     initial: (K,) starting values (default: the scene's). Stops when a step changes no
     ln theta by more than ``tol``, the misfit decreases by less than ``tol`` of itself,
@@ -596,7 +628,18 @@ def calibrate(
 
         return xla_options.jit(call)
 
+    def make_res_batch(m):
+        res_b = make_batch_residuals(m, obs)
+
+        def call(zs):
+            r, stats = res_b(jnp.exp(zs))
+            return r, dj.health(stats)
+
+        return xla_options.jit(call)
+
     jac_of, res_of = dj.memo(make_jac), dj.memo(make_res)
+    res_batch_of = dj.memo(make_res_batch)
+    mesh = devs.batch_mesh(devices) if jacobian == "fd" else None
 
     def res_fn(z):
         r, m = dj.run(holder["model"], res_of, jnp.asarray(z))
@@ -605,12 +648,13 @@ def calibrate(
         return np.asarray(r)
 
     def fd_jacobian(z):  # central differences in ln theta
-        cols = []
-        for k in range(len(z)):
-            step = np.zeros(len(z))
-            step[k] = fd_step
-            cols.append((res_fn(z + step) - res_fn(z - step)) / (2.0 * fd_step))
-        return np.stack(cols, axis=1)
+        points = fd_points(z, fd_step)
+        if mesh is None:
+            return fd_columns(np.stack([res_fn(p) for p in points]), fd_step)
+        r, m = dj.run(holder["model"], res_batch_of, devs.spread(points, mesh))
+        holder["model"] = m
+        holder["evals"] += len(points)
+        return fd_columns(devs.unpad(np.asarray(r), len(points)), fd_step)
 
     def jac_fn(z):
         if jacobian == "fd":

@@ -5,7 +5,8 @@ keys split in two:
 
 * traced keys (``differentiable.TRACED_KEYS``: alpha, beta, D50 per material, CM, the
   relaxation alpha_r, viscosity, ...) keep the particle layout: all their variants run
-  as one ``jax.vmap`` batch of ``differentiable.Model.outputs`` on one device;
+  as one ``jax.vmap`` batch of ``differentiable.Model.outputs``, its rows spread over
+  every visible device (``porisph_jax.devices``);
 * any other config key (levels, geometry, d, eps0, ...) changes the layout: its
   variants build their own scene and run one after another, each with the batch of the
   traced variants.
@@ -29,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from porisph_jax import devices as devs
 from porisph_jax import differentiable as dj
 from porisph_jax import io, job, xla_options
 from porisph_jax.config import ConfigError, SceneConfig
@@ -77,14 +79,17 @@ def _numeric(sets: dict, source: str) -> None:
                 raise ConfigError(source, key, f"a traced parameter takes numbers, got {v!r}")
 
 
-def batch_outputs(model: dj.Model, thetas, batched: bool = True):
+def batch_outputs(model: dj.Model, thetas, batched: bool = True, devices=None):
     """Rollouts of ``model`` at every row of ``thetas`` (B, K), checked (``dj.check``).
 
-    batched: one ``jax.vmap`` call; False: B calls of the same compiled function (one
-    after another). Returns (list of B numpy Rollouts, the model that had enough
-    neighbour room, wall_s of the runs, compile_s).
+    batched: one ``jax.vmap`` call, its rows spread over ``devices`` (default: every
+    visible device; ``porisph_jax.devices``); False: B calls of the same compiled
+    function (one after another, on the default device). Returns (list of B numpy
+    Rollouts, the model that had enough neighbour room, wall_s of the runs, compile_s).
     """
-    thetas = jnp.asarray(thetas, model.scene.params.dt.dtype)
+    size = len(thetas)
+    mesh = devs.batch_mesh(devices) if batched else None
+    thetas = devs.spread(thetas, mesh, model.scene.params.dt.dtype)
     timing = {"compile_s": 0.0}
 
     def make(m):
@@ -120,8 +125,8 @@ def batch_outputs(model: dj.Model, thetas, batched: bool = True):
     t0 = time.perf_counter()
     out, model = dj.run(model, build, thetas)
     wall_s = time.perf_counter() - t0
-    host = jax.tree_util.tree_map(np.asarray, out)
-    rollouts = [jax.tree_util.tree_map(lambda a, b=b: a[b], host) for b in range(len(thetas))]
+    host = devs.unpad(jax.tree_util.tree_map(np.asarray, out), size)
+    rollouts = [jax.tree_util.tree_map(lambda a, b=b: a[b], host) for b in range(size)]
     return rollouts, model, wall_s, timing["compile_s"]
 
 
@@ -230,6 +235,7 @@ def sweep(
     traced, layout = split_keys(sets)
     _numeric(traced, cfg.source)
     first = {k: v[0] for k, v in traced.items()}
+    n_dev = devs.n_devices(devs.batch_mesh()) if batched else 1
     results = []
     for lay in _product(layout) or [{}]:
         variant_cfg = cfg.override({**lay, **first}) if (lay or first) else cfg
@@ -242,7 +248,7 @@ def sweep(
         if progress:
             print(
                 f"porisph sweep: {lay or 'base layout'}: {len(combos)} traced variant(s), "
-                f"{scene.facts.n_particles} particles, {n_steps} steps",
+                f"{scene.facts.n_particles} particles, {n_steps} steps, {n_dev} device(s)",
                 flush=True,
             )
         rollouts, model, wall_s, compile_s = batch_outputs(model, thetas, batched)
@@ -251,6 +257,7 @@ def sweep(
             summary["batch"] = {
                 "size": len(combos),
                 "vmapped": batched,
+                "devices": n_dev,
                 "wall_s": wall_s,
                 "compile_s": compile_s,
                 "n_particles": scene.facts.n_particles,

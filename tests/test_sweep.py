@@ -4,6 +4,7 @@ import csv
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -72,6 +73,7 @@ def test_cli_sweep_traced_and_layout(tmp_path, capsys):
             "scene.dx": float(rows[i]["scene.dx"]),
             "porous[0].alpha_factor": float(rows[i]["porous[0].alpha_factor"]),
         }
+        assert rec["batch"]["devices"] == jax.device_count()  # the batch spans them all
     # more linear drag, slower seepage, at either layout
     by = {(r["scene.dx"], r["porous[0].alpha_factor"]): float(r["u_mean_final"]) for r in rows}
     for dx in ("0.04", "0.05"):
