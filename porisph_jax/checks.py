@@ -48,9 +48,9 @@ def _bounds(spec) -> tuple[np.ndarray, np.ndarray, str]:
     if isinstance(spec, ThinWallSpec):
         lo, hi = spec.geometry().bounds()
         return lo, hi, "end" if spec.start is not None else "origin"
-    if spec.shape == "polygon":
-        v = np.asarray(spec.vertices, float)
-        return v.min(axis=0), v.max(axis=0), "vertices"
+    if spec.shape in ("polygon", "prism"):
+        lo, hi = spec.geometry().bounds()
+        return lo, hi, "vertices"
     return np.asarray(spec.min, float), np.asarray(spec.max, float), "max"
 
 

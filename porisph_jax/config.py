@@ -16,10 +16,13 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   scheme = "porisph" (or "thesis": the seed thesis' method as written,
                   for comparison; :mod:`porisph_jax.scheme`)
     [domain]      min, max [m]  (optional; required when periodic)
-    [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only), velocity [m/s]
-    [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices),
+    [[fluid]]     shape = "box" (min, max) | "polygon" (vertices, 2D only) | "prism"
+                  (vertices [x, z] in x-z, span [y0, y1] across y, 3D only), velocity [m/s]
+    [[wall]]      shape = "tank" (min, max, lid) | "box" (min, max) | "polygon" (vertices,
+                  2D only) | "prism" (vertices, span, 3D only),
                   condition = "no-slip" | "slip"
-    [[porous]]    shape = "box" (min, max) | "polygon" (vertices, 2D only), eps0 in (0, 1],
+    [[porous]]    shape = "box" (min, max) | "polygon" (vertices, 2D only) | "prism"
+                  (vertices, span, 3D only), eps0 in (0, 1],
                   d50 > 0 [m], gs = 2.65 (grain specific gravity, for the piping check);
                   alpha / beta = a constant, or alpha_factor / beta_factor = a multiplier
                   on the Du Plessis closure (default: the closure, factor 1)
@@ -159,37 +162,45 @@ class DomainSection:
     max: Vector
 
 
-def _box_or_polygon(spec) -> geometry.Box | geometry.Polygon:
-    """A spec's ``shape = "box"`` (min, max) or ``"polygon"`` (vertices) geometry."""
+def _shape_geometry(spec) -> geometry.Box | geometry.Polygon | geometry.Prism:
+    """A spec's ``shape = "box"`` (min, max), ``"polygon"`` (vertices) or ``"prism"``
+    (vertices in x-z, span across y) geometry."""
     if spec.shape == "box":
         return geometry.Box(spec.min, spec.max)
+    if spec.shape == "prism":
+        return geometry.Prism(geometry.Polygon(spec.vertices), spec.span)
     return geometry.Polygon(spec.vertices)
 
 
 @dataclass(frozen=True)
 class FluidSpec:
-    """One ``[[fluid]]`` object: a box [min, max] or a 2D polygon; initial velocity [m/s]."""
+    """One ``[[fluid]]`` object: a box [min, max], a 2D polygon or a 3D prism (the
+    polygon ``vertices`` [x, z] extruded across y over ``span`` [y0, y1]) [m]; initial
+    velocity [m/s]."""
 
     shape: str
     min: Vector | None = None
     max: Vector | None = None
     vertices: tuple[tuple[float, float], ...] | None = None
+    span: tuple[float, float] | None = None
     velocity: Vector = (0.0, 0.0)
 
-    def geometry(self) -> geometry.Box | geometry.Polygon:
+    def geometry(self) -> geometry.Box | geometry.Polygon | geometry.Prism:
         """The shape as a :mod:`porisph_jax.geometry` object."""
-        return _box_or_polygon(self)
+        return _shape_geometry(self)
 
 
 @dataclass(frozen=True)
 class WallSpec:
-    """One ``[[wall]]`` solid: a tank (fluid box [min, max], optional lid), a solid box or
-    a 2D solid polygon; condition "slip" or "no-slip" (METHOD.md §6)."""
+    """One ``[[wall]]`` solid: a tank (fluid box [min, max], optional lid), a solid box,
+    a 2D solid polygon or a 3D solid prism (``vertices`` [x, z] extruded across y over
+    ``span`` [y0, y1]) [m]; condition "slip" or "no-slip" (METHOD.md §6)."""
 
     shape: str
     min: Vector | None = None
     max: Vector | None = None
     vertices: tuple[tuple[float, float], ...] | None = None
+    span: tuple[float, float] | None = None
     lid: bool = False
     condition: str = "no-slip"
 
@@ -198,16 +209,17 @@ class WallSpec:
         """1.0 for a slip wall, 0.0 for no-slip (``Boundary.slip``)."""
         return 1.0 if self.condition == "slip" else 0.0
 
-    def geometry(self) -> geometry.Tank | geometry.Box | geometry.Polygon:
+    def geometry(self) -> geometry.Tank | geometry.Box | geometry.Polygon | geometry.Prism:
         """The solid as a :mod:`porisph_jax.geometry` object."""
         if self.shape == "tank":
             return geometry.Tank(self.min, self.max, lid=self.lid)
-        return _box_or_polygon(self)
+        return _shape_geometry(self)
 
 
 @dataclass(frozen=True)
 class PorousSpec:
-    """One ``[[porous]]`` material: a box [min, max] or a 2D polygon; eps0: porosity;
+    """One ``[[porous]]`` material: a box [min, max], a 2D polygon or a 3D prism
+    (``vertices`` [x, z] extruded across y over ``span`` [y0, y1]) [m]; eps0: porosity;
     d50: mean grain diameter [m]; gs: grain specific gravity rho_s / rho_w; alpha, beta:
     constant resistance coefficients (None: the Du Plessis closure times alpha_factor,
     beta_factor), METHOD.md §1."""
@@ -218,15 +230,16 @@ class PorousSpec:
     min: Vector | None = None
     max: Vector | None = None
     vertices: tuple[tuple[float, float], ...] | None = None
+    span: tuple[float, float] | None = None
     gs: float = 2.65
     alpha: float | None = None
     alpha_factor: float = 1.0
     beta: float | None = None
     beta_factor: float = 1.0
 
-    def geometry(self) -> geometry.Box | geometry.Polygon:
+    def geometry(self) -> geometry.Box | geometry.Polygon | geometry.Prism:
         """The region as a :mod:`porisph_jax.geometry` object."""
-        return _box_or_polygon(self)
+        return _shape_geometry(self)
 
 
 @dataclass(frozen=True)
@@ -494,7 +507,7 @@ def _set_path(d: dict, key: str, value: Any, source: str) -> None:
 class _Key:
     """One scalar/vector key: how to check it and how to describe it in a message."""
 
-    kind: str  # "float" | "int" | "bool" | "str" | "choice" | "vector" | "vertices"
+    kind: str  # "float" | "int" | "bool" | "str" | "choice" | "vector" | "vertices" | "interval"
     doc: str  # meaning with units, e.g. "initial particle spacing d [m]"
     lo: float | None = None
     lo_open: bool = False
@@ -516,6 +529,7 @@ class _Key:
             "str": "a string",
             "vector": f"a list of {dim or 'D'} numbers",
             "vertices": "a list of [x, z] pairs",
+            "interval": "a list of 2 numbers [lo, hi], lo < hi",
         }[self.kind]
         rng = []
         if self.lo is not None:
@@ -608,6 +622,8 @@ class _Checker:
             return self.vector(path, value, spec, dim)
         if k == "vertices":
             return self.vertices(path, value, spec)
+        if k == "interval":
+            return self.interval(path, value, spec)
         raise AssertionError(k)  # pragma: no cover
 
     def _range(self, path: str, raw: Any, v: float, spec: _Key) -> None:
@@ -632,6 +648,24 @@ class _Checker:
             )
         comp = _Key("float", spec.doc + " component")
         return tuple(self.number(f"{path}[{i}]", c, comp) for i, c in enumerate(value))
+
+    def interval(self, path: str, value: Any, spec: _Key) -> tuple[float, float]:
+        if not isinstance(value, (list, tuple)) or len(value) != 2:
+            many = isinstance(value, (list, tuple))
+            got = f"{len(value)} item(s)" if many else type(value).__name__
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: {spec.doc} must be {spec.allowed()}, got {got}",
+            )
+        comp = _Key("float", spec.doc + " bound")
+        lo, hi = (self.number(f"{path}[{i}]", c, comp) for i, c in enumerate(value))
+        if not lo < hi:
+            raise self.fail(
+                path,
+                f"{_fmt(value)} is not allowed: {spec.doc} must be {spec.allowed()} "
+                f"(its upper bound {hi:g} is not above its lower bound {lo:g})",
+            )
+        return lo, hi
 
     def vertices(self, path: str, value: Any, spec: _Key) -> tuple[tuple[float, float], ...]:
         if not isinstance(value, (list, tuple)):
@@ -718,15 +752,21 @@ _BOX_KEY = {
     "min": _Key("vector", "the lower corner [m]"),
     "max": _Key("vector", "the upper corner [m]"),
 }
-_VERTICES_KEY = _Key("vertices", "the polygon vertices [m]")
+_VERTICES_KEY = _Key("vertices", "the polygon vertices [m] (of a prism: its section in x-z)")
+_SPAN_KEY = _Key("interval", "the prism's extent across y, [y0, y1] [m]")
 _VELOCITY_KEY = _Key("vector", "the initial velocity [m/s]")
 _LID_KEY = _Key("bool", "the tank lid on/off")
 _CONDITION_KEY = _Key("choice", "the wall condition", choices=("slip", "no-slip"))
-_SHAPE_FLUID = _Key("choice", "the fluid shape", choices=("box", "polygon"))
-_SHAPE_WALL = _Key("choice", "the wall shape", choices=("tank", "box", "polygon"))
+_SHAPE_FLUID = _Key("choice", "the fluid shape", choices=("box", "polygon", "prism"))
+_SHAPE_WALL = _Key("choice", "the wall shape", choices=("tank", "box", "polygon", "prism"))
 
 # the geometric keys of each shape (in to_dict order)
-_SHAPE_KEYS = {"box": ("min", "max"), "tank": ("min", "max", "lid"), "polygon": ("vertices",)}
+_SHAPE_KEYS = {
+    "box": ("min", "max"),
+    "tank": ("min", "max", "lid"),
+    "polygon": ("vertices",),
+    "prism": ("vertices", "span"),
+}
 
 
 def _zeros(dim: int) -> Vector:
@@ -765,8 +805,8 @@ _FLUID_KEYS = {s: _keys_of("fluid", s) for s in _SHAPE_FLUID.choices}
 _WALL_KEYS = {s: _keys_of("wall", s) for s in _SHAPE_WALL.choices}
 _POROUS_MATERIAL = ("eps0", "d50", "gs", "alpha", "alpha_factor", "beta", "beta_factor")
 _POROUS_KEYS = {
-    "box": ("shape", "min", "max") + _POROUS_MATERIAL,
-    "polygon": ("shape", "vertices") + _POROUS_MATERIAL,
+    shape: ("shape", *_SHAPE_KEYS[shape], *_POROUS_MATERIAL)
+    for shape in ("box", "polygon", "prism")
 }
 _MATERIAL_KEYS: dict[str, _Key] = {
     "eps0": _Key("float", "the porosity eps0 [-]", lo=0.0, lo_open=True, hi=1.0),
@@ -777,7 +817,7 @@ _MATERIAL_KEYS: dict[str, _Key] = {
     "beta": _Key("float", "the constant resistance coefficient beta [-]", lo=0.0),
     "beta_factor": _Key("float", "the factor on Du Plessis' beta [-]", lo=0.0),
 }
-_SHAPE_POROUS = _Key("choice", "the porous shape", choices=("box", "polygon"))
+_SHAPE_POROUS = _Key("choice", "the porous shape", choices=("box", "polygon", "prism"))
 _TOP_LEVEL = (
     "scene",
     "physics",
@@ -862,19 +902,32 @@ def _shape_of(chk: _Checker, table: dict, path: str, spec: _Key, dim: int) -> st
     if shape == "polygon" and dim == 3:
         raise chk.fail(
             f"{path}.shape",
-            "'polygon' is not allowed with dim = 3: polygons "
-            "are 2D only; use 'box' (or 'tank' for a wall)",
+            "'polygon' is not allowed with dim = 3: polygons are 2D only; use 'prism' "
+            "(the same vertices [x, z], extruded across y over span = [y0, y1]) or 'box'",
+        )
+    if shape == "prism" and dim == 2:
+        raise chk.fail(
+            f"{path}.shape",
+            "'prism' is not allowed with dim = 2: a prism is 3D only (a polygon in x-z "
+            "extruded across y); use 'polygon' with the same vertices and drop span",
         )
     return shape
 
 
 def _geometry_keys(chk: _Checker, table: dict, path: str, kind: str, shape: str, dim: int):
-    """The geometric values of one object: min, max (and lid) or vertices."""
+    """The geometric values of one object: min, max (and lid), vertices, or vertices
+    and span."""
     what = f"a {kind} {shape}"
     if shape == "polygon":
         why = f"{what} needs vertices"
         verts = _required(chk, table, path, "vertices", _VERTICES_KEY, dim, why)
         return {"vertices": verts}
+    if shape == "prism":
+        why = f"{what} needs vertices (its section in x-z) and span (its extent across y)"
+        return {
+            key: _required(chk, table, path, key, spec, dim, why)
+            for key, spec in (("vertices", _VERTICES_KEY), ("span", _SPAN_KEY))
+        }
     lo, hi = _corners(chk, table, path, dim, f"{what} needs min and max")
     out = {"min": lo, "max": hi}
     if shape == "tank":
@@ -917,13 +970,8 @@ def _porous(chk: _Checker, table: Any, path: str, dim: int) -> PorousSpec:
                 f"give either {coef} (a constant) or {coef}_factor (a multiplier on the "
                 f"Du Plessis closure), not both",
             )
-    if shape == "box":
-        lo, hi = _corners(chk, table, path, dim, "a porous box needs min and max")
-        return PorousSpec(shape, min=lo, max=hi, **values)
-    verts = _required(
-        chk, table, path, "vertices", _VERTICES_KEY, dim, "a porous polygon needs vertices"
-    )
-    return PorousSpec(shape, vertices=verts, **values)
+    geometry_values = _geometry_keys(chk, table, path, "porous", shape, dim)
+    return PorousSpec(shape, **geometry_values, **values)
 
 
 def _thin_wall(chk: _Checker, table: Any, path: str, dim: int) -> ThinWallSpec:

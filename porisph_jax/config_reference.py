@@ -23,19 +23,22 @@ from porisph_jax import config as C
 
 DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "config_reference.md"
 
-# the keys of the sections that share the geometric keys (box corners, polygon vertices)
+# the keys of the sections that share the geometric keys (box corners, polygon vertices,
+# a prism's vertices and span)
 _OBJECT_KEYS: dict[str, dict[str, C._Key]] = {
     "domain": dict(C._BOX_KEY),
     "fluid": {
         "shape": C._SHAPE_FLUID,
         **C._BOX_KEY,
         "vertices": C._VERTICES_KEY,
+        "span": C._SPAN_KEY,
         "velocity": C._VELOCITY_KEY,
     },
     "wall": {
         "shape": C._SHAPE_WALL,
         **C._BOX_KEY,
         "vertices": C._VERTICES_KEY,
+        "span": C._SPAN_KEY,
         "lid": C._LID_KEY,
         "condition": C._CONDITION_KEY,
     },
@@ -43,6 +46,7 @@ _OBJECT_KEYS: dict[str, dict[str, C._Key]] = {
         "shape": C._SHAPE_POROUS,
         **C._BOX_KEY,
         "vertices": C._VERTICES_KEY,
+        "span": C._SPAN_KEY,
         **C._MATERIAL_KEYS,
     },
     "thin_wall": {**C._THIN_GEOMETRY, "condition": C._CONDITION_KEY},
@@ -76,12 +80,15 @@ _INTRO = {
     "(docs/numerics.md); the kernel width and the CG's coarse cells follow from the scene.",
     "domain": "Optional bounding box; required when numerics.periodic = true (then it is "
     "the periodic box, and no [[wall]] or [[thin_wall]] is allowed).",
-    "fluid": "Initial water: one table per region (at least one). A polygon is 2D only.",
+    "fluid": "Initial water: one table per region (at least one). A polygon is 2D only; a "
+    "prism (3D only) is a polygon in x-z, its vertices [x, z], extruded across y over span.",
     "wall": "Solids filled with wall particles. A tank is the open-topped box of water "
-    "min..max with its walls laid outside it (lid = true closes it). A polygon is 2D only.",
+    "min..max with its walls laid outside it (lid = true closes it). A polygon is 2D only; "
+    "a prism (3D only) is a polygon in x-z extruded across y over span.",
     "porous": "Porous materials. alpha and alpha_factor exclude each other (so do beta and "
     "beta_factor); with neither, the Du Plessis closure is used (docs/guide.md, "
-    "*Resistance coefficients*). A polygon is 2D only.",
+    "*Resistance coefficients*). A polygon is 2D only; a prism (3D only) is a polygon in "
+    "x-z extruded across y over span.",
     "thin_wall": "Zero-thickness walls (sheet piles, partitions): a segment in 2D, a "
     "rectangle with orthogonal edges in 3D. Not allowed with numerics.periodic = true.",
     "basin": "2D only: a full-depth open-water strip whose still-water level is held by "
@@ -178,7 +185,8 @@ def _default(name: str, key: str, defaults: dict, cls: type | None) -> str:
         return "required"
     if (name, key) in _DEFAULT_NOTES:
         return _DEFAULT_NOTES[name, key]
-    if key in ("min", "max", "vertices", "start", "end", "origin", "edge1", "edge2", "shape"):
+    required = ("min", "max", "vertices", "span", "start", "end", "origin", "edge1", "edge2")
+    if key in (*required, "shape"):
         return "required"
     values = [d.get(name, {}).get(key, dataclasses.MISSING) for d in defaults.values()]
     values = [v for v in values if v is not dataclasses.MISSING]

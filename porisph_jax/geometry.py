@@ -9,8 +9,8 @@ Every shape answers, for points ``p`` of shape ``(n, D)`` [m]:
   ``thickness``, only the part of the solid within that depth of its fluid-facing surface
   (for a :class:`Tank`, the square-cornered shell of that thickness).
 * ``closest_surface_point(p) -> (n, D)``: the exact closest point on the fluid-facing
-  surface (for a :class:`Box` and a :class:`Polygon` their whole boundary, for a
-  :class:`Tank` the inner box boundary minus its open top).
+  surface (for a :class:`Box`, a :class:`Polygon` and a :class:`Prism` their whole
+  boundary, for a :class:`Tank` the inner box boundary minus its open top).
 * ``distance(p) -> (n,)`` [m] and ``normal(p) -> (n, D)``: ``|c - p|`` and the unit vector
   ``(c - p) / |c - p|`` with ``c`` the closest surface point. For a point inside the
   solid it points out of the solid towards the fluid, as METHOD.md §6 wants for the wall
@@ -109,6 +109,19 @@ def box_faces(lo: np.ndarray, hi: np.ndarray, inward: bool, skip_top: bool) -> F
     return Faces(np.array(los), np.array(his), np.array(axes), np.array(normals))
 
 
+def _segment_feet(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The closest point of each 2D segment a[k]–b[k] (m, 2) to each point, (n, m, 2):
+    an end, or the foot of the perpendicular ``p - ((p - a) . n) n`` (n the unit segment
+    normal), so that ``c - p`` is exactly parallel to n."""
+    ab = b - a  # (m, 2)
+    length = np.linalg.norm(ab, axis=1)  # (m,)
+    n = np.stack([ab[:, 1], -ab[:, 0]], axis=1) / length[:, None]  # (m, 2) unit normals
+    ap = points[:, None, :] - a[None]  # (n, m, 2)
+    t = np.sum(ap * ab[None], axis=2) / (length**2)[None]  # (n, m)
+    foot = points[:, None, :] - np.sum(ap * n[None], axis=2)[..., None] * n[None]
+    return np.where((t <= 0.0)[..., None], a[None], np.where((t >= 1.0)[..., None], b[None], foot))
+
+
 def closest_point_on_segments(
     points: np.ndarray, a: np.ndarray, b: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -119,18 +132,21 @@ def closest_point_on_segments(
     ``p - ((p - a) . n) n`` with n the unit segment normal, so that ``c - p`` is exactly
     parallel to n (an axis-aligned edge gives an exactly axis-aligned normal).
     """
-    ab = b - a  # (m, 2)
-    length = np.linalg.norm(ab, axis=1)  # (m,)
-    n = np.stack([ab[:, 1], -ab[:, 0]], axis=1) / length[:, None]  # (m, 2) unit normals
-    ap = points[:, None, :] - a[None]  # (n, m, 2)
-    t = np.sum(ap * ab[None], axis=2) / (length**2)[None]  # (n, m)
-    foot = points[:, None, :] - np.sum(ap * n[None], axis=2)[..., None] * n[None]
-    c = np.where(
-        (t <= 0.0)[..., None], a[None], np.where((t >= 1.0)[..., None], b[None], foot)
-    )  # (n, m, 2)
+    c = _segment_feet(points, a, b)  # (n, m, 2)
     d2 = np.sum((c - points[:, None, :]) ** 2, axis=2)
     k = np.argmin(d2, axis=1)
     return c[np.arange(len(points)), k], k
+
+
+def segment_candidates(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The closest point of each 2D segment a[k]–b[k] (m, 2) to each point, (n, m, 2).
+
+    An axis-aligned segment gives the clamp of the point into it, exactly as
+    :meth:`Faces.closest` does; any other segment the point of :func:`_segment_feet`.
+    """
+    aligned = np.any(b - a == 0.0, axis=1)  # (m,)
+    clamp = np.clip(points[:, None, :], np.minimum(a, b)[None], np.maximum(a, b)[None])
+    return np.where(aligned[None, :, None], clamp, _segment_feet(points, a, b))
 
 
 def signed_area(vertices) -> float:
@@ -426,6 +442,13 @@ class Polygon(_Shape):
         """Area [m^2] (> 0)."""
         return signed_area(self.array)
 
+    @property
+    def is_rectangle(self) -> bool:
+        """The polygon is its axis-aligned bounding box (the same area, to 1e-12)."""
+        lo, hi = self.bounds()
+        full = float(np.prod(hi - lo))
+        return abs(self.area - full) <= 1e-12 * full
+
     def _tol(self) -> float:
         v = self.array
         return _REL_TOL * float(np.max(v.max(axis=0) - v.min(axis=0)))
@@ -445,7 +468,90 @@ class Polygon(_Shape):
         return v.min(axis=0), v.max(axis=0)
 
 
-Shape = Box | Tank | Polygon
+def _face_order(normals: np.ndarray) -> np.ndarray:
+    """Indices sorting faces (m,) by their normals (m, D) as :func:`box_faces` orders a
+    box's: by the axis the normal is nearest (x, y, z), its negative side first."""
+    axis = np.argmax(np.abs(normals), axis=1)
+    positive = normals[np.arange(len(normals)), axis] > 0.0
+    return np.argsort(2 * axis + positive, kind="stable")
+
+
+@dataclass(frozen=True)
+class Prism(_Shape):
+    """A 3D prism (x, y, z) [m]: the 2D polygon ``section`` (x, z) extruded across y over
+    ``span`` = (y0, y1), y0 < y1.
+
+    Its surface is the lateral faces (each edge of the section times the span, normal
+    (n_x, 0, n_z) with n the edge's outward normal) and the two end caps y = y0, y1
+    (normals (0, -1, 0), (0, 1, 0)). The closest surface point is the nearest of the
+    faces' closest points; faces at equal distance are taken in the order of a
+    :class:`Box`'s faces (:func:`_face_order`), and an axis-aligned edge's face gives the
+    clamp into it, so a prism whose section is a rectangle has, bit for bit, the closest
+    points and normals of the same box.
+    """
+
+    section: Polygon
+    span: tuple[float, float]
+
+    def __post_init__(self):
+        if not isinstance(self.section, Polygon):
+            object.__setattr__(self, "section", Polygon(self.section))
+        y = tuple(float(c) for c in self.span)
+        if len(y) != 2 or not np.all(np.isfinite(y)) or not y[0] < y[1]:
+            raise ValueError(f"span must be [y0, y1] with y0 < y1, got {self.span}")
+        object.__setattr__(self, "span", y)
+
+    dim = 3
+
+    @property
+    def volume(self) -> float:
+        """Volume [m^3]: the section's area times the span's length."""
+        return self.section.area * (self.span[1] - self.span[0])
+
+    @property
+    def face_normals(self) -> np.ndarray:
+        """Outward unit normals (m + 2, 3) of the lateral faces (edge order), then the
+        caps y = y0 and y = y1."""
+        n2 = self.section.edge_normals
+        lateral = np.stack([n2[:, 0], np.zeros(len(n2)), n2[:, 1]], axis=1)
+        return np.concatenate([lateral, [[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]]])
+
+    def _tol(self) -> float:
+        lo, hi = self.bounds()
+        return _REL_TOL * float(np.max(hi - lo))
+
+    def _closest_and_face_normal(self, p):
+        q, y = p[:, [0, 2]], p[:, 1]
+        s = self.section.segments
+        edge = segment_candidates(q, s[:, 0], s[:, 1])  # (n, m, 2)
+        y_side = np.clip(y, *self.span)
+        lateral = np.stack(
+            [edge[..., 0], np.broadcast_to(y_side[:, None], edge.shape[:2]), edge[..., 1]],
+            axis=2,
+        )
+        k2 = np.argmin(np.sum((edge - q[:, None, :]) ** 2, axis=2), axis=1)
+        inside = points_in_polygon(q, self.section.array)
+        foot = np.where(inside[:, None], q, edge[np.arange(len(p)), k2])  # in the section
+        caps = np.stack(
+            [np.stack([foot[:, 0], np.full(len(p), v), foot[:, 1]], axis=1) for v in self.span],
+            axis=1,
+        )  # (n, 2, 3)
+        order = _face_order(self.face_normals)
+        cand = np.concatenate([lateral, caps], axis=1)[:, order]
+        k = np.argmin(np.sum((cand - p[:, None, :]) ** 2, axis=2), axis=1)
+        return cand[np.arange(len(p)), k], self.face_normals[order][k]
+
+    def _inside_solid(self, p):
+        t = self._tol()
+        across = (p[:, 1] >= self.span[0] - t) & (p[:, 1] <= self.span[1] + t)
+        return across & self.section.contains(p[:, [0, 2]])
+
+    def bounds(self, thickness=None):
+        lo, hi = self.section.bounds()
+        return np.array([lo[0], self.span[0], lo[1]]), np.array([hi[0], self.span[1], hi[1]])
+
+
+Shape = Box | Tank | Polygon | Prism
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,9 @@ end. The rules (see also METHOD.md Notation and §6):
   ``a + (i + 0.5) w`` for ``i < n = floor((b - a) / d)`` per axis, ``w = (b - a) / n``
   (= d for a box of whole cells; ``checks.fluid_cells``: a box of another extent keeps
   its faces, level and volume, its cells up to ``checks.STRETCH_MAX`` d wide, of
-  volume prod(w)); a polygon gets the
-  points of the global lattice (cell centres ``origin + (i + 0.5) d``, origin 0, or
-  ``domain.min`` when periodic) inside it. Fluid points inside a wall solid (for a
+  volume prod(w)); a polygon (2D) or a prism (3D: a polygon in x-z extruded across
+  y) gets the points of the global lattice (cell centres ``origin + (i + 0.5) d``,
+  origin 0, or ``domain.min`` when periodic) inside it. Fluid points inside a wall solid (for a
   tank: anywhere outside its inner box, below the rim) or closer than d/2 to it are
   dropped; points of a later fluid object closer than d/2 to one of an earlier object
   are merged (kept once, with the earlier object's velocity).
@@ -23,7 +23,8 @@ end. The rules (see also METHOD.md Notation and §6):
   whose lower corner is off the global lattice gets the lattice of spacing d anchored
   at that corner instead (deduplicated against the other walls by position, to 1e-6
   d), and no box lays a point closer than d/4 to its surface (``ON_FACE``: a face
-  through a particle column). [beyond the thesis] The caisson's base (z = 0.43 m) is
+  through a particle column); a polygon or a prism lays all its global-lattice points.
+  [beyond the thesis] The caisson's base (z = 0.43 m) is
   off the global lattice at d = 20 mm and its harbour face (x = 0.185 m) at d = 10
   mm: both carried wall particles on the face itself (dist 0), which the water
   reached. At d = 20 mm Case 2's exit gradient read 0.112 against the steady
@@ -45,9 +46,12 @@ end. The rules (see also METHOD.md Notation and §6):
   rest (its apparent volume m / (eps0 rho) is its lattice cell). Where a fluid box
   meets a porous box, the box they share is filled with round(extent / spacing) cells
   per axis (the spacing adjusted to fill it exactly, as a periodic box needs).
-  Otherwise the material's bounding box (cut to the fluid's, for a fluid box) is
-  filled the same way along the vertical axis, and along each other axis with the
-  exact spacing from its lower bound; the points are then clipped to both shapes. An
+  Otherwise the material's bounding box (cut to the fluid's along the axes where the
+  fluid spans one interval: every axis of a box, y of a prism, :func:`interval_axes`)
+  is filled the same way along the vertical axis and along the axes where both shapes
+  span one interval (y, where a prism meets a prism or a box; every axis, where a
+  rectangle meets a box), and along each other axis with the exact spacing from its
+  lower bound; the points are then clipped to both shapes. An
   axis-aligned thin wall crossing that box cuts it along its normal, and each piece
   is filled with a whole number of cells. So the top of the box (a mound's crest
   under a caisson base) and a sheet pile lie half a cell from the nearest fluid, as
@@ -285,14 +289,16 @@ def porous_fluid_points(
     spacing = porous_spacing(material.eps0, d, dim)
     boxes = spec.shape == "box" and material.shape == "box"
     lo, hi = region.bounds()
-    if spec.shape == "box":
-        lo, hi = np.maximum(lo, fluid.lo), np.minimum(hi, fluid.hi)
+    f_lo, f_hi = fluid.bounds()
+    shared = interval_axes(fluid)
+    lo[shared], hi[shared] = np.maximum(lo, f_lo)[shared], np.minimum(hi, f_hi)[shared]
+    shared = [k for k in shared if k in interval_axes(region)]
     if np.any(hi - lo <= _LATTICE_TOL * d):
         return np.zeros((0, dim)), np.zeros(0)
     axes = []
     for k in range(dim):
         cuts = _cuts(thin_walls, k, lo, hi)
-        if boxes or cuts or k == dim - 1:
+        if boxes or cuts or k == dim - 1 or k in shared:
             axes.append(fitted_axis(lo[k], hi[k], spacing, cuts, d))
         else:  # anchored at the lower bound, the exact spacing
             n = int(np.floor((hi[k] - lo[k]) / spacing + 0.5 + _LATTICE_TOL))
@@ -303,6 +309,18 @@ def porous_fluid_points(
         return pts, cells
     keep = _chunked(region.contains, pts) & _chunked(fluid.contains, pts)
     return pts[keep], cells[keep]
+
+
+def interval_axes(shape: geometry.Shape) -> list[int]:
+    """The axes along which the shape spans one interval [lo, hi] at every point of the
+    others: every axis of a box (and of a rectangular polygon or prism), y of a prism,
+    none of another polygon."""
+    section = shape.section if isinstance(shape, geometry.Prism) else shape
+    if isinstance(shape, geometry.Box) or (
+        isinstance(section, geometry.Polygon) and section.is_rectangle
+    ):
+        return list(range(shape.dim))
+    return [1] if isinstance(shape, geometry.Prism) else []
 
 
 def fitted_axis(lo: float, hi: float, spacing: float, cuts, d: float):

@@ -105,6 +105,27 @@ def test_round_trip(toml_file):
     assert again.to_dict() == cfg.to_dict()
 
 
+def test_prisms_parse_and_round_trip():
+    """A fluid, a wall and a porous prism in 3D: vertices [x, z] and span [y0, y1] kept,
+    their geometry the Prism of that section and span, to_dict parsing back the same."""
+    section = [[0.0, 0.0], [1.0, 0.0], [0.5, 0.4]]
+    prism = {"shape": "prism", "vertices": section, "span": [0.0, 0.2]}
+    cfg = parse_config(
+        {
+            "scene": {"dim": 3},
+            "fluid": [{**prism, "velocity": [0.1, 0.0, 0.0]}],
+            "wall": [{**prism, "condition": "slip"}],
+            "porous": [{**prism, "eps0": 0.4, "d50": 0.01}],
+        }
+    )
+    for spec in (cfg.fluid[0], cfg.wall[0], cfg.porous[0]):
+        assert spec.shape == "prism" and spec.span == (0.0, 0.2)
+        shape = spec.geometry()
+        assert shape.span == (0.0, 0.2) and shape.volume == pytest.approx(0.5 * 0.4 * 0.2)
+    assert parse_config(cfg.to_dict()) == cfg
+    assert cfg.to_dict()["wall"][0] == {**prism, "condition": "slip"}
+
+
 def test_defaults():
     cfg = parse_config(BASE)
     assert cfg.scene.dtype == "float64" and cfg.scene.t_end == 2.0

@@ -52,6 +52,15 @@ def _box(lo, hi, **kw):
     return {"shape": "box", "min": list(lo), "max": list(hi), **kw}
 
 
+_TRIANGLE = [[0.1, 0.0], [0.3, 0.0], [0.2, 0.1]]
+_SAND = {"eps0": 0.4, "d50": 0.01}
+_BASE_3D = {  # BASE across a 0.1 m wide channel
+    "scene": {**BASE["scene"], "dim": 3},
+    "fluid": [_box((0.0, 0.0, 0.0), (0.4, 0.1, 0.2))],
+    "wall": [{"shape": "tank", "min": [0.0, 0.0, 0.0], "max": [0.6, 0.1, 0.4]}],
+}
+
+
 # (id, config, key path, phrases: the bad value and what is allowed). Stage "parse": the
 # schema (parse_config); "scene": the geometry and time-step checks (build_scene).
 PARSE_ERRORS = [
@@ -174,6 +183,36 @@ PARSE_ERRORS = [
         ),
         "fluid[0].vertices",
         ["[[0, 0], [0.2, 0.2], [0.2, 0], [0, 0.2]]", "must be simple"],
+    ),
+    (
+        "prism-in-2d",
+        _with(("fluid", [{"shape": "prism", "vertices": _TRIANGLE, "span": [0.0, 0.1]}])),
+        "fluid[0].shape",
+        ["'prism' is not allowed with dim = 2", "3D only", "use 'polygon'", "drop span"],
+    ),
+    (
+        "polygon-in-3d",
+        {**_BASE_3D, "wall": [{"shape": "polygon", "vertices": _TRIANGLE}]},
+        "wall[0].shape",
+        ["'polygon' is not allowed with dim = 3", "use 'prism'", "span = [y0, y1]"],
+    ),
+    (
+        "prism-no-span",
+        {**_BASE_3D, "porous": [{"shape": "prism", "vertices": _TRIANGLE, **_SAND}]},
+        "porous[0].span",
+        ["missing key 'span'", "a porous prism needs vertices", "[y0, y1] [m]"],
+    ),
+    (
+        "prism-span-reversed",
+        {**_BASE_3D, "fluid": [{"shape": "prism", "vertices": _TRIANGLE, "span": [0.2, 0.0]}]},
+        "fluid[0].span",
+        ["[0.2, 0.0]", "lo < hi", "upper bound 0 is not above its lower bound 0.2"],
+    ),
+    (
+        "prism-span-length",
+        {**_BASE_3D, "fluid": [{"shape": "prism", "vertices": _TRIANGLE, "span": [0, 1, 2]}]},
+        "fluid[0].span",
+        ["[0, 1, 2]", "a list of 2 numbers", "got 3 item(s)"],
     ),
     ("no-fluid", _with(("fluid", [])), "fluid", ["missing", "at least one [[fluid]]"]),
     (

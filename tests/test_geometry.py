@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from porisph_jax.geometry import Box, Polygon, Tank, polygon_problem
+from porisph_jax.geometry import Box, Polygon, Prism, Tank, polygon_problem
 
 S2, S3, S5 = np.sqrt(2.0), np.sqrt(3.0), np.sqrt(5.0)
 
@@ -202,6 +202,7 @@ def test_markers_on_surface_and_unit_normals():
         Polygon(TRIANGLE_CCW),
         Box((0.0, 0.0, 0.0), (1.0, 2.0, 0.5)),
         Tank((0.0, 0.0, 0.0), (1.0, 1.0, 0.5)),
+        Prism(Polygon(TRIANGLE_CCW), (0.2, 0.7)),
     ]
     for shape in shapes:
         p = rng.uniform(-0.2, 1.2, size=(300, shape.dim))
@@ -230,3 +231,72 @@ def test_polygon_problems(vertices, problem):
 def test_simple_polygons_pass():
     assert polygon_problem(TRIANGLE_CCW) is None
     assert polygon_problem([(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)]) is None
+
+
+# ---------------------------------------------------------------------- prisms
+
+
+# a mound section: floor 0 <= x <= 3, crest 1 <= x <= 2 at z = 1 (slopes 1 : 1), y in [0, 1]
+MOUND = Prism(Polygon([(0.0, 0.0), (3.0, 0.0), (2.0, 1.0), (1.0, 1.0)]), (0.0, 1.0))
+
+
+@pytest.mark.parametrize(
+    "p, closest, normal, dist",
+    [
+        ((2.3, 0.5, 0.4), (2.45, 0.5, 0.55), (1 / S2, 0.0, 1 / S2), 0.15 * S2),  # the slope
+        ((1.5, 0.5, 0.9), (1.5, 0.5, 1.0), (0.0, 0.0, 1.0), 0.1),  # the crest
+        ((1.5, 0.05, 0.5), (1.5, 0.0, 0.5), (0.0, -1.0, 0.0), 0.05),  # the cap y = 0
+        ((1.5, 0.98, 0.5), (1.5, 1.0, 0.5), (0.0, 1.0, 0.0), 0.02),  # the cap y = 1
+        ((0.7, 0.5, 0.3), (0.5, 0.5, 0.5), (-1 / S2, 0.0, 1 / S2), 0.2 * S2),  # the other slope
+        ((3.0, 1.5, 1.0), (2.5, 1.0, 0.5), (-1 / S3, -1 / S3, -1 / S3), 0.5 * S3),  # outside
+        ((1.5, -0.3, 1.4), (1.5, 0.0, 1.0), (0.0, 0.6, -0.8), 0.5),  # beyond the crest edge
+        ((2.5, 0.5, 0.5), (2.5, 0.5, 0.5), (1 / S2, 0.0, 1 / S2), 0.0),  # on the slope
+        ((1.5, 1.0, 0.5), (1.5, 1.0, 0.5), (0.0, 1.0, 0.0), 0.0),  # on the cap
+    ],
+)
+def test_prism_closest_points_and_normals(p, closest, normal, dist):
+    check(MOUND, p, closest, normal, dist)
+
+
+def test_prism_contains_bounds_and_volume():
+    pts = [(1.5, 0.5, 0.5), (2.6, 0.5, 0.5), (1.5, -0.01, 0.5), (0.0, 1.0, 0.0), (1.5, 0.5, 1.1)]
+    np.testing.assert_array_equal(MOUND.contains(pts), [True, False, False, True, False])
+    # within 0.1 of the surface: the slope and cap points, not the core
+    near = [(2.3, 0.5, 0.6), (1.5, 0.05, 0.5), (1.5, 0.5, 0.5)]
+    np.testing.assert_array_equal(MOUND.contains(near, thickness=0.1), [True, True, False])
+    lo, hi = MOUND.bounds()
+    np.testing.assert_array_equal(lo, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(hi, [3.0, 1.0, 1.0])
+    assert MOUND.volume == pytest.approx(2.0)
+    assert MOUND.face_normals.shape == (6, 3)
+
+
+def test_rectangle_prism_is_the_box_bit_for_bit():
+    """A prism whose section is a rectangle (the caisson, in any vertex order) has the
+    closest points, normals and inside test of the same box, exactly: at random points,
+    at lattice points (where faces tie at equal distance) and on the surface."""
+    lo, hi = np.array([0.0, 0.0, 0.43]), np.array([0.185, 0.1, 0.625])
+    box = Box(tuple(lo), tuple(hi))
+    corners = [(lo[0], lo[2]), (hi[0], lo[2]), (hi[0], hi[2]), (lo[0], hi[2])]
+    d = 0.005
+    axes = [np.arange(a - 0.03, b + 0.03, d) for a, b in zip(lo, hi, strict=True)]
+    lattice = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    rng = np.random.default_rng(2)
+    on_surface = box.closest_surface_point(rng.uniform(lo - 0.05, hi + 0.05, (2000, 3)))
+    for vertices in (corners, corners[::-1], corners[2:] + corners[:2]):
+        prism = Prism(Polygon(vertices), (lo[1], hi[1]))
+        for p in (rng.uniform(lo - 0.05, hi + 0.05, (5000, 3)), lattice, lattice + 0.5 * d):
+            np.testing.assert_array_equal(
+                prism.closest_surface_point(p), box.closest_surface_point(p)
+            )
+            np.testing.assert_array_equal(prism.normal(p), box.normal(p))
+            np.testing.assert_array_equal(prism.contains(p), box.contains(p))
+            np.testing.assert_array_equal(prism.contains(p, 0.015), box.contains(p, 0.015))
+        np.testing.assert_array_equal(prism.normal(on_surface), box.normal(on_surface))
+
+
+def test_prism_rejects_a_bad_span_and_section():
+    with pytest.raises(ValueError, match="span"):
+        Prism(Polygon(TRIANGLE_CCW), (1.0, 1.0))
+    with pytest.raises(ValueError, match="intersect"):
+        Prism([(0, 0), (1, 1), (1, 0), (0, 1)], (0.0, 1.0))

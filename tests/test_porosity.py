@@ -272,3 +272,48 @@ def test_porosity_deep_inside_is_eps0_at_the_scenes_kernel_width(eps0):
     inner = (x[:, 0] > s) & (x[:, 0] < 0.2 - s) & (x[:, 1] > s) & (x[:, 1] < 0.15 - s)
     assert inner.sum() > 20
     np.testing.assert_allclose(eps[inner], eps0, atol=3e-4 * (1.0 - eps0))  # the ripple
+
+
+def test_a_porous_prism_in_3d_fills_its_volume_and_reads_eps0_inside():
+    """A trapezoidal mound (x, z) extruded across a 3D channel (d = 0.02 m), its 1 : 2
+    slopes cutting the marker lattice (d / 2) in whole cells: 400 markers per y row, ten
+    rows, area x span exactly; the pore water in rows fitted to the span, holding eps0
+    of the mound's volume to the lattice's resolution; porosity eps0 deep inside, 1 in
+    the open water, next to the side walls too."""
+    d, eps0, span = 0.02, 0.5, (0.0, 0.1)
+    vertices = [[0.0, 0.0], [0.6, 0.0], [0.4, 0.1], [0.2, 0.1]]
+    mound = {"shape": "prism", "vertices": vertices, "span": list(span), "eps0": eps0, "d50": 0.01}
+    raw = {
+        "scene": {"dim": 3, "dx": d, "dt": 5e-4},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0, 0.0], "max": [0.6, 0.1, 0.2]}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0, 0.0], "max": [0.6, 0.1, 0.3]}],
+        "porous": [mound],
+    }
+    scene = build_scene(config.parse_config(raw))
+    solid = geometry.Prism(geometry.Polygon(vertices), span)
+    markers = scene.boundary.porous
+    own = np.asarray(markers.wall) == 0.0
+    assert own.sum() == 400 * 10
+    vol = np.asarray(markers.vol)
+    assert float(np.sum(vol[own])) == pytest.approx(solid.volume, rel=1e-12)
+    assert solid.contains(np.asarray(markers.x)[own]).all()
+
+    nf = scene.facts.n_fluid
+    x = np.asarray(scene.particles.x[:nf])
+    water = np.asarray(scene.particles.mass[:nf]) / 1000.0
+    pores = solid.contains(x)
+    # spacing d / eps0^(1/3) = 25.2 mm: 0.1 m / 25.2 mm = 3.97 -> 4 rows across the span
+    np.testing.assert_allclose(np.unique(x[pores, 1].round(12)), (np.arange(4) + 0.5) * 0.025)
+    assert float(np.sum(water[pores])) == pytest.approx(eps0 * solid.volume, rel=0.02)
+
+    eps = np.asarray(_medium(scene).eps)
+    support = _support(scene)
+    # depth below the mound's slopes and crest (its floor and ends are walls)
+    v = np.asarray(vertices)
+    top = geometry.closest_point_on_segments(x[:, [0, 2]], v[1:], np.roll(v, -1, axis=0)[1:])[0]
+    depth = np.linalg.norm(top - x[:, [0, 2]], axis=1)
+    deep = pores & (depth > support)
+    far = ~pores & (depth > support)
+    assert deep.sum() > 10 and far.sum() > 100
+    np.testing.assert_allclose(eps[deep], eps0, atol=1e-3)
+    np.testing.assert_allclose(eps[far], 1.0)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from porisph_jax.config import ConfigError, parse_config
-from porisph_jax.geometry import Polygon, Tank
-from porisph_jax.scene import box_lattice, build_scene, build_scene_with_notes
+from porisph_jax.geometry import Polygon, Prism, Tank
+from porisph_jax.scene import box_lattice, build_scene, build_scene_with_notes, generate
 from porisph_jax.state import Scene
 
 D = 0.01
@@ -339,3 +339,107 @@ def test_wider_kernel_gets_deeper_walls():
     ksum = np.sum(kernels.w(r, scene.facts.h, 2)) * D**2
     assert ksum == pytest.approx(kernels.lattice_sum(2, 1.9), rel=1e-12)
     assert scene.facts.lattice_sum == kernels.lattice_sum(2, 1.9)
+
+
+# ---------------------------------------------------------------------- prisms (3D)
+
+
+def _by_position(x: np.ndarray) -> np.ndarray:
+    """The order sorting points (n, D) by their lattice position (to 1e-6 d)."""
+    return np.lexsort(np.rint(x / (1e-6 * D)).T[::-1])
+
+
+def _rectangle(lo, hi, reverse=False):
+    """The section (x, z) of the box lo..hi as prism vertices, and its span in y."""
+    v = [[lo[0], lo[2]], [hi[0], lo[2]], [hi[0], hi[2]], [lo[0], hi[2]]]
+    return {"vertices": v[::-1] if reverse else v, "span": [lo[1], hi[1]]}
+
+
+def test_a_rectangle_prism_lays_the_particles_of_the_same_box():
+    """In 3D, a caisson, a porous layer and the water as boxes, then as prisms of the
+    same rectangles (vertices clockwise and counter-clockwise): the same fluid (positions
+    and water volumes, in open water and in the pores), the same wall particles
+    (positions, normals, dist) and the same porous markers."""
+    caisson, layer = ((0.2, 0.04, 0.1), (0.34, 0.16, 0.22)), ((0.4, 0.0, 0.0), (0.6, 0.2, 0.1))
+    water = ((0.0, 0.0, 0.0), (0.6, 0.2, 0.3))
+    material = {"eps0": 0.4, "d50": 0.01}
+    sets = []
+    for as_prism in (False, True):
+
+        def shape(lo, hi, reverse=False, as_prism=as_prism):
+            if as_prism:
+                return {"shape": "prism", **_rectangle(lo, hi, reverse)}
+            return box(lo, hi)
+
+        cfg = config(
+            [shape(*water)],
+            [tank((0, 0, 0), (0.6, 0.2, 0.4), condition="slip"), shape(*caisson, True)],
+            dim=3,
+            scene={"dx": 0.02},
+            porous=[{**shape(*layer), **material}],
+        )
+        sets.append(generate(cfg)[0])
+    a, b = sets
+    for kind in (0, 1):
+        ia, ib = _by_position(a.x[a.kind == kind]), _by_position(b.x[b.kind == kind])
+        np.testing.assert_allclose(a.x[a.kind == kind][ia], b.x[b.kind == kind][ib], atol=1e-12)
+        if kind == 0:
+            np.testing.assert_allclose(
+                a.water[: a.n_fluid][ia], b.water[: b.n_fluid][ib], rtol=1e-12
+            )
+    iw, jw = _by_position(a.x[a.kind == 1]), _by_position(b.x[b.kind == 1])
+    np.testing.assert_array_equal(a.normal[iw], b.normal[jw])
+    np.testing.assert_array_equal(a.dist[iw], b.dist[jw])
+    np.testing.assert_allclose(
+        a.porous_x[_by_position(a.porous_x)], b.porous_x[_by_position(b.porous_x)], atol=1e-12
+    )
+    assert a.n_fluid > 3000 and a.n_wall > 7000 and len(a.porous_x) > 10000
+
+
+# a trapezoid (x, z) whose 1 : 2 slopes cut every lattice row in whole cells: its area
+# 0.04 m^2 is 400 cells of d = 0.01 m (and 1600 of d / 2) exactly
+TRAPEZOID = [[0.0, 0.0], [0.6, 0.0], [0.4, 0.1], [0.2, 0.1]]
+
+
+def test_a_trapezoid_prism_of_water_holds_its_area_times_its_span():
+    """The water of a prism is its 2D polygon's, row by row across the span: 400 points
+    per y row, five rows over 0.05 m, 2000 d^3 = area x span."""
+    span = [0.0, 0.05]
+    prism, notes = build_scene_with_notes(
+        config([{"shape": "prism", "vertices": TRAPEZOID, "span": span}], dim=3)
+    )
+    flat = build_scene(config([{"shape": "polygon", "vertices": TRAPEZOID}]))
+    assert flat.facts.n_fluid == 400
+    assert prism.facts.n_fluid == 5 * 400 == notes.n_fluid_candidates
+    x = np.asarray(prism.particles.x)
+    np.testing.assert_allclose(np.unique(x[:, 1].round(12)), [0.005, 0.015, 0.025, 0.035, 0.045])
+    volume = float(np.sum(prism.particles.mass)) / 1000.0
+    assert volume == pytest.approx(Polygon(TRAPEZOID).area * (span[1] - span[0]), rel=1e-12)
+    np.testing.assert_allclose(x[x[:, 1] == 0.025][:, [0, 2]], np.asarray(flat.particles.x))
+
+
+def test_a_prism_wall_has_exact_normals_on_its_slope():
+    """A ramp (x, z) extruded across a 3D tank, its ends buried in the side walls: every
+    ramp particle's marker lies on the prism's surface; those nearest the 1 : 2 slope
+    have its normal (-1, 0, 2) / sqrt(5) and, along it, the distance to the plane; none
+    points across the channel, and no water lies within d/2 of the ramp."""
+    ramp = {"shape": "prism", "vertices": [[0.1, 0.0], [0.3, 0.0], [0.3, 0.1]]}
+    cfg = config(
+        [box((0, 0, 0), (0.4, 0.1, 0.2))],
+        [tank((0, 0, 0), (0.4, 0.1, 0.3), condition="slip"), {**ramp, "span": [-0.03, 0.13]}],
+        dim=3,
+    )
+    scene = build_scene(cfg)
+    xf, xw, nw, dw = split(scene)
+    own = np.asarray(scene.boundary.slip) == 0.0
+    solid = Prism(Polygon(ramp["vertices"]), (-0.03, 0.13))
+    marker = xw[own] + dw[own, None] * nw[own]
+    assert own.sum() > 500 and solid.distance(marker).max() < 1e-12
+    slope = np.array([-1.0, 0.0, 2.0]) / np.sqrt(5.0)
+    plane = (xw[own] - [0.1, 0.0, 0.0]) @ slope  # signed distance to the slope's plane
+    along = (np.abs(plane + dw[own]) < 1e-12) & (xw[own, 0] < 0.29) & (xw[own, 2] > 0.0)
+    assert along.sum() > 100
+    np.testing.assert_allclose(nw[own][along], np.tile(slope, (along.sum(), 1)), atol=1e-15)
+    inside_channel = (xw[own, 1] > 0.0) & (xw[own, 1] < 0.1)
+    assert np.all(nw[own][inside_channel, 1] == 0.0)
+    assert not solid.contains(xf).any() and solid.distance(xf).min() >= 0.5 * D - 1e-12
