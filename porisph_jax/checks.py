@@ -8,8 +8,8 @@ and logged):
   objects inside ``[domain]`` (fluid of a periodic scene is wrapped into it instead);
   fluid and wall boxes at least one spacing dx thick (a fluid box extent that is not a
   multiple of dx is laid in whole cells a little wider than dx, :func:`fluid_cells`, and
-  warns; refused beyond :data:`STRETCH_MAX`); tanks at least :data:`TANK_MIN_CELLS` dx
-  wide.
+  warns; refused beyond :data:`STRETCH_MAX`; so is a fluid prism's span across y) and
+  prisms at least dx long across y; tanks at least :data:`TANK_MIN_CELLS` dx wide.
 * :data:`PARTICLE_CHECKS`, on the laid particles: every object lays particles; no fluid
   object loses more than :data:`TANK_LOSS_MAX` of its particles to a tank (fluid laid
   outside a tank is a mistake) nor more than :data:`SOLID_LOSS_MAX` to a solid box or
@@ -101,7 +101,8 @@ def fluid_cells(extent, d: float) -> np.ndarray:
 
 
 def box_thickness(cfg: SceneConfig) -> list[str]:
-    """Fluid and wall boxes at least one dx thick; fluid box extents whole cells.
+    """Fluid and wall boxes at least one dx thick and prisms one dx long; fluid box
+    extents and fluid prism spans whole cells.
 
     A box thinner than dx gets less than one layer of particles (zero for a wall, one
     row of wrong volume for fluid): an error. A fluid extent off a multiple of dx by more
@@ -113,6 +114,8 @@ def box_thickness(cfg: SceneConfig) -> list[str]:
     warnings = []
     for name in ("fluid", "wall"):
         for i, spec in enumerate(getattr(cfg, name)):
+            if spec.shape == "prism":
+                warnings += _prism_span_cells(cfg, f"{name}[{i}]", spec, name == "fluid")
             if spec.shape not in ("box",):
                 continue
             extent = np.asarray(spec.max) - np.asarray(spec.min)
@@ -129,6 +132,41 @@ def box_thickness(cfg: SceneConfig) -> list[str]:
             if name == "fluid":
                 warnings += _fluid_box_cells(cfg, i, spec, extent)
     return warnings
+
+
+def _prism_span_cells(cfg: SceneConfig, where: str, spec, fluid: bool) -> list[str]:
+    """A prism's span at least dx long; a fluid prism's span laid in whole cells of
+    :func:`fluid_cells` across y (a warning off whole cells of dx, an error beyond
+    ``STRETCH_MAX`` dx), as a box's extent."""
+    d = cfg.scene.dx
+    y0, y1 = spec.span
+    length = y1 - y0
+    if length < d * (1.0 - _TOL):
+        raise ConfigError(
+            cfg.source,
+            f"{where}.span",
+            f"{_vec(spec.span)} is not allowed: the prism is {length:g} m long across y, "
+            f"less than one particle spacing dx = {d:g} [m]; a prism's span must be at "
+            "least dx long: lengthen it or lower scene.dx",
+        )
+    n = int(fluid_cells([length], d)[0])
+    if not fluid or abs(n * d - length) <= _TOL * d:
+        return []
+    width = length / n
+    if width > STRETCH_MAX * d * (1.0 + _TOL):
+        raise ConfigError(
+            cfg.source,
+            f"{where}.span",
+            f"{_vec(spec.span)} is not allowed: the span is {length / d:.4g} dx, not a "
+            f"whole number of cells of dx = {d:g} m, and laid in {n} cell(s) across y its "
+            f"particles would lie {width / d:.3g} dx apart (at most {STRETCH_MAX:g} dx): "
+            f"set span = {_vec([y0, y0 + n * d])} or {_vec([y0, y0 + (n + 1) * d])}, or a "
+            f"dx that divides {length:g} m",
+        )
+    return [
+        f"{where}: span {length:g} m is not a whole number of dx = {d!r}: laid across y "
+        f"in {n} cells of {width:.6g} m, so that its end faces and volume are exact"
+    ]
 
 
 def _fluid_box_cells(cfg: SceneConfig, i: int, spec, extent: np.ndarray) -> list[str]:
@@ -215,9 +253,10 @@ def thin_wall_length(cfg: SceneConfig) -> list[str]:
 
 
 def basins_open_water(cfg: SceneConfig) -> list[str]:
-    """Every ``[[basin]]`` strip is open water inside a tank: no porous material and no
-    solid box or polygon reaches into it (its level is its volume per width, full depth),
-    and basins do not overlap; at least two basins, so that water can be moved."""
+    """Every ``[[basin]]`` strip is open water inside a tank (in 3D its span too): no
+    porous material and no solid reaches into its x range (its level is its volume per
+    plan area, full depth), and basins do not overlap; at least two basins, so that water
+    can be moved. A 3D basin's span off whole cells of dx warns."""
     solids = [(f"wall[{k}]", w) for k, w in enumerate(cfg.wall) if w.shape != "tank"]
     others = [(f"porous[{k}]", p) for k, p in enumerate(cfg.porous)] + solids
     tanks = [w for w in cfg.wall if w.shape == "tank"]
@@ -237,6 +276,15 @@ def basins_open_water(cfg: SceneConfig) -> list[str]:
                 f"the strip [{b.x_min:g}, {b.x_max:g}] m is not allowed: a basin must lie "
                 "inside a tank's x range",
             )
+        if b.span is not None and not any(
+            t.min[1] - _TOL <= b.span[0] and b.span[1] <= t.max[1] + _TOL for t in tanks
+        ):
+            raise ConfigError(
+                cfg.source,
+                f"{where}.span",
+                f"{_vec(b.span)} is not allowed: a basin's span must lie inside a tank's y "
+                "range (give the channel's width, the tank's min[1] to max[1])",
+            )
         for name, spec in others:
             lo, hi, _ = _bounds(spec)
             if lo[0] < b.x_max - _TOL and b.x_min + _TOL < hi[0]:
@@ -250,7 +298,14 @@ def basins_open_water(cfg: SceneConfig) -> list[str]:
         for j, other in enumerate(cfg.basin[:i]):
             if other.x_min < b.x_max and b.x_min < other.x_max:
                 raise ConfigError(cfg.source, f"{where}.x_min", f"the strip overlaps basin[{j}]")
-    return []
+    d = cfg.scene.dx
+    return [
+        f"basin[{i}]: span {_vec(b.span)} m is not a whole number of dx = {d!r}: the water "
+        "across it is laid in wider cells, while the level control moves particles of d^3"
+        for i, b in enumerate(cfg.basin)
+        if b.span is not None
+        and abs(np.rint((b.span[1] - b.span[0]) / d) * d - (b.span[1] - b.span[0])) > _TOL * d
+    ]
 
 
 def kernel_reach(cfg: SceneConfig) -> list[str]:

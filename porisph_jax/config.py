@@ -29,8 +29,9 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
     [[thin_wall]] zero-thickness wall (METHOD.md §8): 2D start, end [m] (a segment);
                   3D origin [m] (a corner), edge1, edge2 [m] (two orthogonal edges of a
                   rectangle); condition = "no-slip" | "slip"
-    [[basin]]     a level-controlled basin (2D): x_min, x_max [m] (an open-water strip of
-                  the channel, full depth), level [m] (its still-water level), name
+    [[basin]]     a level-controlled basin: x_min, x_max [m] (an open-water strip of
+                  the channel, full depth), in 3D span = [y0, y1] [m] (across the
+                  channel), level [m] (its still-water level), name
                   (:mod:`porisph_jax.basins`: filled to the level, held there by moving
                   particles between basins between chunks)
     [piping]      the piping check (METHOD.md §9, 2D): datum [m] (of the piezometric head),
@@ -269,17 +270,27 @@ class ThinWallSpec:
 
 @dataclass(frozen=True)
 class BasinSpec:
-    """One ``[[basin]]``: the open-water strip x_min <= x < x_max [m] (2D, full depth)
-    whose still-water level [m] is held (``porisph_jax.basins``); name: a label."""
+    """One ``[[basin]]``: the open-water strip x_min <= x < x_max [m] (in 3D also
+    span[0] <= y < span[1], the channel's width), full depth, whose still-water level
+    [m] is held (``porisph_jax.basins``); name: a label."""
 
     x_min: float
     x_max: float
     level: float
     name: str = "basin"
+    span: tuple[float, float] | None = None
 
     @property
     def width(self) -> float:
+        """The strip's extent along x [m]."""
         return self.x_max - self.x_min
+
+    @property
+    def area(self) -> float:
+        """Its plan area [m^2] (3D) or its width [m] (2D): the level's divisor."""
+        if self.span is None:
+            return self.width
+        return self.width * (self.span[1] - self.span[0])
 
 
 @dataclass(frozen=True)
@@ -379,7 +390,10 @@ class SceneConfig:
         if self.thin_wall:
             out["thin_wall"] = [_spec_dict(t, _THIN_KEYS[self.scene.dim]) for t in self.thin_wall]
         if self.basin:
-            out["basin"] = [dataclasses.asdict(b) for b in self.basin]
+            out["basin"] = [
+                {k: v for k, v in _listify(dataclasses.asdict(b)).items() if v is not None}
+                for b in self.basin
+            ]
         if self.piping is not None:
             out["piping"] = _piping_dict(self.piping)
         if self.design is not None:
@@ -1019,6 +1033,12 @@ _BASIN_KEYS: dict[str, _Key] = {
     "x_min": _Key("float", "the basin's lower x bound [m]"),
     "x_max": _Key("float", "the basin's upper x bound [m]"),
     "level": _Key("float", "the basin's still-water level [m]", lo=0.0, lo_open=True),
+    "span": _Key("interval", "the basin's extent across y (3D), [y0, y1] [m]"),
+}
+# the keys of a basin in each dimension
+_BASIN_DIM_KEYS = {
+    2: ("name", "x_min", "x_max", "level"),
+    3: ("name", "x_min", "x_max", "level", "span"),
 }
 _PIPING_KEYS: dict[str, _Key] = {
     "datum": _Key("float", "the datum of the piezometric head [m]"),
@@ -1035,15 +1055,15 @@ _PIPING_KEYS: dict[str, _Key] = {
 
 
 def _basin(chk: _Checker, table: Any, path: str, dim: int) -> BasinSpec:
-    """One ``[[basin]]`` table (2D only), x_min < x_max."""
+    """One ``[[basin]]`` table, x_min < x_max; in 3D with its span across y."""
     table = chk.table(path, table)
-    if dim != 2:
-        raise chk.fail(path, "a [[basin]] is allowed with dim = 2 only (level control in 2D)")
-    chk.unknown_keys(path, table, list(_BASIN_KEYS))
-    what = "a basin needs x_min, x_max and level"
+    chk.unknown_keys(path, table, list(_BASIN_DIM_KEYS[dim]), f"for a basin in dim = {dim}")
+    what = "a basin needs x_min, x_max and level" + (
+        " and, in 3D, span (its extent across y, the channel's width)" if dim == 3 else ""
+    )
     values = {
         k: _required(chk, table, path, k, _BASIN_KEYS[k], dim, what)
-        for k in ("x_min", "x_max", "level")
+        for k in _BASIN_DIM_KEYS[dim][1:]
     }
     values["name"] = chk.value(f"{path}.name", table.get("name", path), _BASIN_KEYS["name"])
     if not values["x_min"] < values["x_max"]:

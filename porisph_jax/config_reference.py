@@ -61,6 +61,7 @@ _SHAPE_KEYS: dict[str, dict[Any, tuple[str, ...]]] = {
     "wall": C._WALL_KEYS,
     "porous": C._POROUS_KEYS,
     "thin_wall": {f"dim = {d}": keys for d, keys in C._THIN_KEYS.items()},
+    "basin": {f"dim = {d}": keys for d, keys in C._BASIN_DIM_KEYS.items()},
 }
 # defaults that parse_config derives from the source rather than takes from the dataclass
 _DEFAULT_NOTES = {
@@ -91,8 +92,8 @@ _INTRO = {
     "x-z extruded across y over span.",
     "thin_wall": "Zero-thickness walls (sheet piles, partitions): a segment in 2D, a "
     "rectangle with orthogonal edges in 3D. Not allowed with numerics.periodic = true.",
-    "basin": "2D only: a full-depth open-water strip whose still-water level is held by "
-    "moving particles between basins between scan chunks.",
+    "basin": "A full-depth open-water strip (in 3D across the channel, over span) whose "
+    "still-water level is held by moving particles between basins between scan chunks.",
     "piping": "2D only: the piping check (heads at gauges, the exit gradient, the safety "
     "factor) averaged over average_from <= t <= t_end; average_from < t_end.",
     "design": "The sheet-pile design study (docs/guide_design.md): pile layouts and tip "
@@ -123,6 +124,7 @@ def _minimal(dim: int) -> dict:
     else:
         unit = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
         raw["thin_wall"] = [{"origin": lo, "edge1": unit[0], "edge2": unit[1]}]
+        raw["basin"] = [{"x_min": 0.0, "x_max": 0.5, "level": 0.5, "span": [0.0, 1.0]}]
     return raw
 
 

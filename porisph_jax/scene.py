@@ -7,9 +7,11 @@ end. The rules (see also METHOD.md Notation and §6):
   ``a + (i + 0.5) w`` for ``i < n = floor((b - a) / d)`` per axis, ``w = (b - a) / n``
   (= d for a box of whole cells; ``checks.fluid_cells``: a box of another extent keeps
   its faces, level and volume, its cells up to ``checks.STRETCH_MAX`` d wide, of
-  volume prod(w)); a polygon (2D) or a prism (3D: a polygon in x-z extruded across
-  y) gets the points of the global lattice (cell centres ``origin + (i + 0.5) d``,
-  origin 0, or ``domain.min`` when periodic) inside it. Fluid points inside a wall solid (for a
+  volume prod(w)); a polygon (2D) gets the points of the global lattice (cell centres
+  ``origin + (i + 0.5) d``, origin 0, or ``domain.min`` when periodic) inside it; a
+  prism (3D: a polygon in x-z extruded across y over its span) the product of its
+  section's polygon points (x, z) and a box's cells across the span (y), of volume
+  d^2 w_y. Fluid points inside a wall solid (for a
   tank: anywhere outside its inner box, below the rim) or closer than d/2 to it are
   dropped; points of a later fluid object closer than d/2 to one of an earlier object
   are merged (kept once, with the earlier object's velocity).
@@ -266,6 +268,23 @@ def fluid_points(spec: FluidSpec, d: float, origin) -> tuple[np.ndarray, np.ndar
     if spec.shape == "box":
         pts, cell = box_lattice(shape.lo, shape.hi, d)
         return pts, np.full(len(pts), cell)
+    if spec.shape == "prism":
+        section, _ = fluid_points_2d(shape.section, d, np.asarray(origin)[[0, 2]])
+        across, width = box_lattice(shape.span[:1], shape.span[1:], d)
+        pts = np.stack(
+            [
+                np.repeat(section[:, 0], len(across)),
+                np.tile(across[:, 0], len(section)),
+                np.repeat(section[:, 1], len(across)),
+            ],
+            axis=1,
+        )
+        return pts, np.full(len(pts), d * d * width)
+    return fluid_points_2d(shape, d, origin)
+
+
+def fluid_points_2d(shape: geometry.Polygon, d: float, origin) -> tuple[np.ndarray, np.ndarray]:
+    """The global-lattice points (n, 2) [m] inside a polygon and their cell volumes d^2."""
     lo, hi = shape.bounds()
     pts = lattice_points(lattice_indices(lo, hi, d, origin), d, origin)
     pts = pts[_chunked(shape.contains, pts)]

@@ -110,3 +110,68 @@ def test_controller_records_levels_and_is_deterministic():
     b = control(part)
     assert np.array_equal(np.asarray(a.x), np.asarray(b.x))
     assert control.history[0][:2] == (0.5, 20)
+
+
+# ---------------------------------------------------------------------- 3D
+
+
+def channel(x0, x1, width, depth, d=D):
+    """Cell-centred lattice filling [x0, x1] x [0, width] x [0, depth] (volumes d^3)."""
+    axes = [x0 + (np.arange(round((x1 - x0) / d)) + 0.5) * d]
+    axes += [(np.arange(round(ext / d)) + 0.5) * d for ext in (width, depth)]
+    x = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    return x, np.full(len(x), d**3)
+
+
+WIDTH = 0.1  # the channel [m]: five columns across
+SEA_3D = BasinSpec(0.0, 0.4, 0.30, "sea", span=(0.0, WIDTH))
+HARBOUR_3D = BasinSpec(1.0, 1.4, 0.20, "harbour", span=(0.0, WIDTH))
+
+
+def channel_basins(depth_sea, depth_harbour):
+    xs, ws = channel(0.0, 0.4, WIDTH, depth_sea)
+    xh, wh = channel(1.0, 1.4, WIDTH, depth_harbour)
+    return np.concatenate([xs, xh]), np.concatenate([ws, wh])
+
+
+def test_a_3d_basin_level_is_volume_per_plan_area():
+    x, w = channel_basins(0.30, 0.20)
+    assert SEA_3D.area == pytest.approx(0.4 * WIDTH)
+    assert basins.levels(x, w, (SEA_3D, HARBOUR_3D)) == pytest.approx((0.30, 0.20), abs=1e-12)
+    half = BasinSpec(0.0, 0.4, 0.3, "half", span=(0.0, 0.5 * WIDTH))  # y < 0.05 only
+    assert basins.in_basin(x, SEA_3D).sum() == 20 * 5 * 15
+    assert basins.in_basin(x, half).sum() == 20 * 2 * 15  # the columns y = 0.01, 0.03
+
+
+def test_a_3d_fill_tops_up_the_top_layer_across_the_channel():
+    """15 mm above the lattice surface of a 0.4 m x 0.1 m basin: 0.015 x 0.04 / d^3 = 75
+    particles, one spacing above the top layer, spread along x; 75 taken in the other."""
+    x, w = channel_basins(0.28, 0.22)
+    sea = BasinSpec(0.0, 0.4, 0.295, "sea", span=(0.0, WIDTH))
+    har = BasinSpec(1.0, 1.4, 0.205, "harbour", span=(0.0, WIDTH))
+    x2, u2, w2, changes = basins.fill_to_levels(x, np.zeros_like(x), w, (sea, har), D)
+    assert changes == (75, -75) and u2.shape == x2.shape and x2.shape[1] == 3
+    lv = basins.levels(x2, w2, (sea, har))
+    assert lv == pytest.approx((0.295, 0.205), abs=0.5 * D**3 / sea.area)
+    added = x2[(x2[:, 0] < 0.4) & (x2[:, 2] > 0.28)]
+    assert len(added) == 75 and np.allclose(added[:, 2], 0.29) and np.ptp(added[:, 0]) > 0.3
+    assert len(np.unique(x2.round(9), axis=0)) == len(x2)
+
+
+def test_a_3d_transfer_lays_the_moved_particles_on_the_sea_surface_columns():
+    """Sea 20 mm low, harbour 20 mm high: 0.02 x 0.04 / d^3 = 100 particles apart, the
+    plan's count rounded down (99 here, the quotient a hair below 100), each to a column
+    of its own one spacing above the sea's top layer."""
+    x, w = channel_basins(0.28, 0.22)
+    x2, u2, p2, done = basins.transfer(
+        x, np.ones_like(x), np.zeros(len(x)), w, (SEA_3D, HARBOUR_3D), D
+    )
+    n = basins.plan(x, w, (SEA_3D, HARBOUR_3D), D**3)[0][2]
+    assert done.moved == n and n in (99, 100)
+    unit = D**3 / SEA_3D.area  # one particle's share of a level
+    assert done.levels == pytest.approx((0.30, 0.20), abs=unit * (1.0 + 1e-9))
+    moved = np.flatnonzero(np.any(x2 != x, axis=1))
+    assert len(moved) == n and np.all(x[moved, 0] >= 1.0) and np.all(x2[moved, 0] < 0.4)
+    assert np.allclose(x2[moved, 2], 0.29)  # one spacing above the sea's top layer (0.27)
+    assert len(np.unique(x2[moved][:, :2].round(9), axis=0)) == n  # of the 20 x 5 columns
+    assert np.all((x2[moved, 1] > 0.0) & (x2[moved, 1] < WIDTH)) and np.all(u2[moved] == 0.0)

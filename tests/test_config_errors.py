@@ -214,6 +214,18 @@ PARSE_ERRORS = [
         "fluid[0].span",
         ["[0, 1, 2]", "a list of 2 numbers", "got 3 item(s)"],
     ),
+    (
+        "basin-3d-no-span",
+        {**_BASE_3D, "basin": [{"x_min": 0.4, "x_max": 0.6, "level": 0.1}] * 2},
+        "basin[0].span",
+        ["missing key 'span'", "in 3D, span (its extent across y", "[y0, y1] [m]"],
+    ),
+    (
+        "basin-2d-span",
+        _with(("basin", [{"x_min": 0.4, "x_max": 0.6, "level": 0.1, "span": [0.0, 0.1]}])),
+        "basin[0].span",
+        ["unknown key 'span' for a basin in dim = 2", "name, x_min, x_max, level"],
+    ),
     ("no-fluid", _with(("fluid", [])), "fluid", ["missing", "at least one [[fluid]]"]),
     (
         "periodic-no-domain",
@@ -473,6 +485,36 @@ SCENE_ERRORS = [
         _with(("basin", [{"x_min": 0.4, "x_max": 0.6, "level": 0.1}])),
         "basin",
         ["one [[basin]] is not allowed", "give two or more"],
+    ),
+    (
+        "prism-span-too-stretched",
+        {**_BASE_3D, "fluid": [{"shape": "prism", "vertices": _TRIANGLE, "span": [0.0, 0.03]}]},
+        "fluid[0].span",
+        ["1.5 dx", "1.5 dx apart (at most 1.25 dx)", "set span = [0.0, 0.02] or [0.0, 0.04]"],
+    ),
+    (
+        "prism-span-thinner-than-dx",
+        {
+            **_BASE_3D,
+            "wall": [
+                *_BASE_3D["wall"],
+                {"shape": "prism", "vertices": _TRIANGLE, "span": [0.0, 0.01]},
+            ],
+        },
+        "wall[1].span",
+        ["[0.0, 0.01] is not allowed", "0.01 m long across y", "at least dx long"],
+    ),
+    (
+        "basin-span-outside-the-tank",
+        {
+            **_BASE_3D,
+            "basin": [
+                {"x_min": 0.45, "x_max": 0.5, "level": 0.1, "span": [0.0, 0.2]},
+                {"x_min": 0.5, "x_max": 0.6, "level": 0.1, "span": [0.0, 0.1]},
+            ],
+        },
+        "basin[0].span",
+        ["[0.0, 0.2] is not allowed", "inside a tank's y range", "the channel's width"],
     ),
     (
         "basin-over-porous",

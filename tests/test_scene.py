@@ -443,3 +443,18 @@ def test_a_prism_wall_has_exact_normals_on_its_slope():
     inside_channel = (xw[own, 1] > 0.0) & (xw[own, 1] < 0.1)
     assert np.all(nw[own][inside_channel, 1] == 0.0)
     assert not solid.contains(xf).any() and solid.distance(xf).min() >= 0.5 * D - 1e-12
+
+
+def test_a_prism_of_water_across_a_span_off_whole_cells_keeps_its_faces_and_volume():
+    """A span of 2.5 d is laid as a box's axis: 2 cells of 1.25 d across y (the section
+    on the lattice), its volume exact, with a warning naming the cells."""
+    span = [0.0, 0.025]
+    scene, notes = build_scene_with_notes(
+        config([{"shape": "prism", "vertices": TRAPEZOID, "span": span}], dim=3)
+    )
+    x = np.asarray(scene.particles.x)
+    np.testing.assert_allclose(np.unique(x[:, 1].round(12)), [0.00625, 0.01875])
+    assert scene.facts.n_fluid == 2 * 400
+    volume = float(np.sum(scene.particles.mass)) / 1000.0
+    assert volume == pytest.approx(Polygon(TRAPEZOID).area * 0.025, rel=1e-12)
+    assert any("laid across y in 2 cells of 0.0125 m" in m for m in notes.messages)
