@@ -13,6 +13,9 @@
 * ``caisson_dh0.05``: the caisson's Case 1 with the sea at 0.515 m (a level difference of
   0.05 m instead of 0.1 m) at d = 20 mm to 3 s. Reference: the steady Darcy-Forchheimer
   solver on the same section (gauges RMS, exit-zone mean |i|).
+* ``tall_tank``: the hydrostatic tank (``hydrostatic``) with its walls 0.2 m above the
+  water (0.7 m high, as most scenes' tanks are), to 2 s. Reference: the analytic
+  hydrostatic pressure, with the case's own bounds.
 
 Each row reports the run's warnings (none is expected), its metrics, and wall time.
 """
@@ -27,8 +30,14 @@ from pathlib import Path
 import jax
 
 from porisph_jax import cases, io, job
-from porisph_jax.cases import porous_column
+from porisph_jax.cases import hydrostatic, porous_column
 from porisph_jax.config import load_config, parse_config
+
+
+def _row(res: dict) -> dict:
+    """The fields of a validation record that a scene's row keeps."""
+    keys = ("metrics", "thresholds", "checks", "passed", "wall_s", "n_particles")
+    return {k: res[k] for k in keys}
 
 
 def coarse_column():
@@ -41,9 +50,7 @@ def coarse_column():
             "validation.thesis": False,
         }
     )
-    res = porous_column.run(cfg, progress=False)
-    keys = ("metrics", "thresholds", "checks", "passed", "wall_s", "n_particles")
-    return {k: res[k] for k in keys}
+    return _row(porous_column.run(cfg, progress=False))
 
 
 DAM_BREAK_ON_STEP = {
@@ -126,8 +133,14 @@ def caisson_dh():
     }
 
 
+def tall_tank():
+    cfg = cases.load_case("hydrostatic").override({"wall[0].max": [1.0, 0.7]})
+    return _row(hydrostatic.run(cfg, progress=False))
+
+
 SCENES = {
     "coarse_column": coarse_column,
+    "tall_tank": tall_tank,
     "dam_break_on_step": dam_break_on_step,
     "caisson_dh0.05": caisson_dh,
 }

@@ -10,8 +10,9 @@ follow from the scheme and from the scene itself:
   by L_i^-1 inside a material and where lattices meet, ``step``); the free-surface value
   half a spacing outside the surface particles (``free_surface.dirichlet_value``); the
   density-invariance term kept in the rows next to the surface where they are
-  compressed (``ppe.relaxed_rows``) and, where lattices meet, in the rows that met in the
-  fill, aimed at their fill's kernel sum (``step.initial_kernel_sum``); a wall covers in
+  compressed (``ppe.relaxed_rows``) and where lattices meet, aimed at the fill's kernel
+  sum in the rows that met in the fill (``step.initial_kernel_sum``), at the lattice's
+  s0 in the others; a wall covers in
   the free-surface scan only behind its surface (``free_surface.behind_walls``).
 * ``"thesis"``, the seed thesis' method as written, for comparison: its PPE (§5 as
   written), the symmetric pressure gradient without any correction for the pore

@@ -78,8 +78,9 @@ class SceneFacts:
         free-surface particle in their support, ``ppe.source``) or "compressed" (those
         rows keep it where their kernel sum exceeds s0).
       mixed_relaxation: with ppe_form "consistent", the rows whose support mixes
-        lattices drop the density-invariance term ("off") or, where they mixed in the
-        fill, aim it at ``Boundary.relax_target`` ("fill", ``step.initial_kernel_sum``).
+        lattices drop the density-invariance term ("off") or keep it ("fill"), aimed
+        at ``Boundary.relax_target`` where they mixed in the fill
+        (``step.initial_kernel_sum``) and at their own lattice's s0 elsewhere.
       surface_wall_cover: "particles" (every wall particle in the free-surface scan's
         cone or disc covers, the thesis) or "behind" (only those whose wall surface the
         scan point lies behind, ``free_surface.behind_walls``).

@@ -135,9 +135,11 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     lattice then sinks towards the floor and a jet grows along it. Aimed at the kernel
     sum each particle had in the fill, the fill at rest gives the same pressure as
     without the term, and a particle keeps its target as it moves. A row that comes to
-    mix later (a pore particle sliding along a sheet pile) drops the term: aimed at a
-    kernel sum of another arrangement, Case 2's cell between the piles takes pressure
-    jumps of 0.1-0.2 m of head.
+    mix later (water entering the pores beside a wall, a pore particle sliding along a
+    sheet pile) has no fill target: it keeps the term aimed at its own lattice's s0
+    (``relaxation``). Dropped there, nothing holds those rows' particles apart but the
+    weak repulsion, and the pore water beside the walls of the porous column compresses
+    by 1-2 % (its level 4 mm low at d = 10 mm).
     """
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(particles.x, boundary, facts)
@@ -294,13 +296,10 @@ def relaxation(loc: Local, surf: Surface, boundary, facts) -> Relaxation:
     consistent = facts.ppe_form == "consistent"
     uses_mixed = consistent or facts.pressure_gradient == "interface_shifted"
     mixed = mixed_lattice(loc.vol_f, loc.vol_all, pairs) if facts.porous and uses_mixed else None
-    if facts.porous and consistent:
-        dropped = mixed  # s0 is not the kernel sum where lattices meet
-        if facts.mixed_relaxation == "fill":  # the fill's own kernel sum, where kept
-            keep = mixed & (boundary.relax_target > 0.0)
-            ksum_ref = jnp.where(keep, boundary.relax_target, ksum_ref)
-            dropped = mixed & ~keep
-        relax, deep = relax & ~dropped, deep & ~dropped
+    if facts.porous and consistent and facts.mixed_relaxation == "fill":
+        # rows that met in the fill aim at the fill's kernel sum, the others at their s0
+        filled = mixed & (boundary.relax_target > 0.0)
+        ksum_ref = jnp.where(filled, boundary.relax_target, ksum_ref)
     return Relaxation(ksum, ksum_ref, moment, relax, deep, mixed)
 
 

@@ -17,6 +17,7 @@ import pytest
 from jax.extend import core as jex
 
 from porisph_jax import config, free_surface, neighbors, scheme, simulate
+from porisph_jax import step as step_mod
 from porisph_jax.scene import build_scene
 from porisph_jax.step import make_step, mixed_lattice, scene_medium, volumes
 
@@ -352,19 +353,17 @@ def test_consistent_ppe_holds_a_submerged_porous_block_at_hydrostatic_pressure()
     assert err_plain < 1e-6 and speed < 0.5 * speed_plain
 
 
-def test_mixed_relaxation_keeps_the_fill_exact_and_pushes_a_sunk_particle_back():
-    """mixed_relaxation = "fill" (step.initial_kernel_sum): the rows whose support mixes
-    lattices in the fill keep the density-invariance term, aimed at their particle's
-    kernel sum in the fill. At rest on the fill the term is zero there, so the frozen
-    block's pressure is the same as with the term left out ("off"); a particle of such a
-    row pushed towards the floor is pushed back harder than with "off"."""
-    head, up, mixed = {}, {}, None
-    for mode in ("off", "fill"):
-        raw = _frozen_block_raw(alpha_r=0.01)
-        scene, nbrs, step, particles, new = _frozen_pressure(raw, mixed_relaxation=mode)
+def test_the_fills_mixed_rows_keep_the_density_term_and_push_a_sunk_particle_back():
+    """The rows whose support mixes lattices in the fill keep the density-invariance
+    term, aimed at their particle's kernel sum in the fill (step.initial_kernel_sum):
+    zero at rest on the fill (``test_rows_that_come_to_mix_...``); a particle of such a
+    row pushed towards the floor is pushed back harder than without the term."""
+    up, mixed, target = {}, None, None
+    for alpha_r in (0.0, 0.01):
+        raw = _frozen_block_raw(alpha_r=alpha_r)
+        scene, nbrs, step, particles, new = _frozen_pressure(raw)
         nf = scene.facts.n_fluid
         target = np.asarray(scene.boundary.relax_target)
-        head[mode] = np.asarray(new.p[:nf]) / (1000.0 * 9.81) + np.asarray(particles.x[:nf, 1])
         x = np.asarray(particles.x[:nf])
         mixed = np.asarray(_mixed_rows(scene, particles, nbrs))
         # the open-water particle on the floor row next to the block's side (mixed)
@@ -372,11 +371,41 @@ def test_mixed_relaxation_keeps_the_fill_exact_and_pushes_a_sunk_particle_back()
         sunk = particles.set(x=particles.x.at[k, 1].add(-0.3 * D))
         new, _, _ = step(sunk, nbrs, scene.boundary, scene.params)
         assert mixed[k] and bool(_mixed_rows(scene, sunk, nbrs)[k])
-        up[mode] = float(new.u[k, 1])
+        up[alpha_r] = float(new.u[k, 1])
     assert 0 < mixed.sum() < len(mixed)
     np.testing.assert_array_equal(target > 0.0, mixed)  # the fill's mixed rows only
-    assert np.max(np.abs(head["fill"] - head["off"])) < 1e-9
-    assert up["off"] > 0.0 and up["fill"] > 1.3 * up["off"]  # after one step of 1 ms
+    assert up[0.0] > 0.0 and up[0.01] > 1.3 * up[0.0]  # after one step of 1 ms
+
+
+def test_rows_that_come_to_mix_keep_the_density_term_aimed_at_their_lattice():
+    """A row whose support mixes lattices without a fill target (it came to mix after
+    the fill: water entering the pores beside a wall) keeps the density-invariance term,
+    aimed at its own lattice's s0 (step.lattice_references); a row that mixed in the
+    fill aims at its fill's kernel sum, which it has on the fill."""
+    scene = build_scene(config.parse_config(_frozen_block_raw(alpha_r=0.01)))
+    facts, particles = scene.facts, scene.particles
+    nbrs = _nbrs(scene)
+    target = np.asarray(scene.boundary.relax_target)
+    late = scene.boundary.set(relax_target=jnp.zeros_like(scene.boundary.relax_target))
+
+    def rel_of(boundary):
+        loc = step_mod.local(particles, nbrs, boundary, scene.params, facts, None)
+        pred = step_mod.predictor(particles, loc, boundary, scene.params, facts)
+        surf = step_mod.surface_stage(loc, pred, boundary, scene.params, facts)
+        return loc, surf, step_mod.relaxation(loc, surf, boundary, facts)
+
+    loc, surf, rel = rel_of(scene.boundary)
+    _, _, rel_late = rel_of(late)
+    mixed = np.asarray(rel.mixed) & ~np.asarray(surf.surface)
+    s0, _ = step_mod.lattice_references(loc.vol_f, facts)
+    assert mixed.sum() > 10
+    np.testing.assert_allclose(np.asarray(rel.ksum_ref)[mixed], target[mixed], rtol=1e-12)
+    # on the fill the term is zero in those rows: their kernel sum is their target
+    np.testing.assert_allclose(np.asarray(rel.ksum)[mixed], target[mixed], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(rel_late.ksum_ref)[mixed], np.asarray(s0)[mixed])
+    assert np.asarray(rel_late.relax)[mixed].all()
+    # the fill's sum differs from the lattice's where lattices meet: the two targets differ
+    assert np.max(np.abs(target[mixed] / np.asarray(s0)[mixed] - 1.0)) > 1e-3
 
 
 def _one_step_velocity(pressure_gradient: str):

@@ -9,12 +9,9 @@ import pytest
 from porisph_jax import cases
 
 KNOWN_FAILURES = {  # measured on the scheme (benchmarks/results/<case>_dx0.01.json)
-    # water in a porous layer comes to rest with its heads a little past the bounds (the
-    # cause is open; a candidate: the rows where the pore lattice comes to meet the walls
-    # and the pile after the fill, which the consistent PPE leaves without density term)
-    "porous_column": "head_mean_error 4.3 mm > 3 mm, head_max_error 13.9 mm > 10 mm",
-    "sheet_pile_column": "head_mean_error 3.8 mm > 3 mm, head_max_error 11.4 mm > 10 mm",
-    "porous_block_at_rest": "head_max_error 12.2 mm > 10 mm (mean 2.8 mm passes)",
+    # a still tank's water in front of the block circulates at up to 0.12 m/s by 1 s, its
+    # heads 7-12 mm low along the floor (the cause is open)
+    "porous_block_at_rest": "head_max_error 12.2 mm > 10 mm (mean 2.9 mm passes)",
     # the 3-D tank's surface sinks 1.3 mm in 1 s (pressure RMS 0.21 % passes)
     "hydrostatic_3d": "surface_drift 1.30 mm > 1 mm",
 }
