@@ -34,9 +34,10 @@ allowed, with units. SI units throughout. The schema (defaults shown)::
                   channel), level [m] (its still-water level), name
                   (:mod:`porisph_jax.basins`: filled to the level, held there by moving
                   particles between basins between chunks)
-    [piping]      the piping check (METHOD.md §9, 2D): datum [m] (of the piezometric head),
-                  gauges = [[x, z], ...] [m], exit_min, exit_max [m] (the exit-zone box),
-                  average_from [s] (the steady window: average_from <= t <= t_end)
+    [piping]      the piping check (METHOD.md §9): datum [m] (of the piezometric head),
+                  gauges = [[x, z], ...] [m] (3D: [[x, y, z], ...]), exit_min, exit_max
+                  [m] (the exit-zone box, D components), average_from [s] (the steady
+                  window: average_from <= t <= t_end)
     [design]      the sheet-pile design study on the steady solver (2D, needs the
                   [piping] exit box; ``porisph_jax.design``): tips [m] (the pile tip
                   heights), sea_x, harbour_x [m] (the pile positions), layouts =
@@ -295,14 +296,15 @@ class BasinSpec:
 
 @dataclass(frozen=True)
 class PipingSection:
-    """``[piping]`` (METHOD.md §9): datum of the piezometric head [m]; gauges (G, 2)
-    points [m]; exit_min, exit_max: the exit-zone box [m]; average_from: start of the
+    """``[piping]`` (METHOD.md §9): datum of the piezometric head [m]; gauges (G, D)
+    points [m]; exit_min, exit_max: the exit-zone box [m] (D components; in 3D a box
+    across the channel is the x-z box extruded over its span); average_from: start of the
     steady averaging window [s] (it ends at t_end); steady_tolerance: the largest
     standard deviation of a gauge head over the window [m] for the window to count as
     steady (``assessment``: a run above it says so)."""
 
     datum: float
-    gauges: tuple[tuple[float, float], ...] = ()
+    gauges: tuple[tuple[float, ...], ...] = ()
     exit_min: Vector | None = None
     exit_max: Vector | None = None
     average_from: float = 0.0
@@ -1075,28 +1077,28 @@ def _basin(chk: _Checker, table: Any, path: str, dim: int) -> BasinSpec:
     return BasinSpec(**values)
 
 
-def _points(chk: _Checker, value: Any, path: str) -> tuple[tuple[float, float], ...]:
-    """A list of [x, z] points [m] (the gauges)."""
+def _points(chk: _Checker, value: Any, path: str, dim: int) -> tuple[tuple[float, ...], ...]:
+    """A list of points [m] of ``dim`` components, [x, z] or [x, y, z] (the gauges)."""
+    axes = "[x, z]" if dim == 2 else "[x, y, z]"
     if not isinstance(value, (list, tuple)):
         raise chk.fail(
             path,
-            f"{_fmt(value)} is not allowed: the gauges must be a list of [x, z] points "
+            f"{_fmt(value)} is not allowed: the gauges must be a list of {axes} points "
             f"[m], got {type(value).__name__}",
         )
-    pt = _Key("vector", "a gauge point [x, z] [m]")
-    return tuple(chk.vector(f"{path}[{i}]", v, pt, 2) for i, v in enumerate(value))
+    pt = _Key("vector", f"a gauge point {axes} [m]")
+    return tuple(chk.vector(f"{path}[{i}]", v, pt, dim) for i, v in enumerate(value))
 
 
 def _piping(chk: _Checker, raw: Any, dim: int, t_end: float) -> PipingSection:
-    """The ``[piping]`` table (2D only): datum required; the exit box both corners or none."""
+    """The ``[piping]`` table: datum required; gauges and the exit box's corners of
+    ``dim`` components; the exit box both corners or none."""
     table = chk.table("piping", raw)
-    if dim != 2:
-        raise chk.fail("piping", "[piping] is allowed with dim = 2 only")
     chk.unknown_keys("piping", table, [*_PIPING_KEYS, "gauges"])
     datum = _required(chk, table, "piping", "datum", _PIPING_KEYS["datum"], dim, "[piping]")
     values: dict[str, Any] = {"datum": datum}
     if "gauges" in table:
-        values["gauges"] = _points(chk, table["gauges"], "piping.gauges")
+        values["gauges"] = _points(chk, table["gauges"], "piping.gauges", dim)
     if ("exit_min" in table) != ("exit_max" in table):
         raise chk.fail(
             "piping.exit_max" if "exit_min" in table else "piping.exit_min",

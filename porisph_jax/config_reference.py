@@ -53,7 +53,7 @@ _OBJECT_KEYS: dict[str, dict[str, C._Key]] = {
 }
 # keys checked by a helper of their own rather than a _Key of the section's table
 _EXTRA_KEYS: dict[str, dict[str, C._Key]] = {
-    "piping": {"gauges": C._Key("vertices", "the head gauge points [x, z] [m]")},
+    "piping": {"gauges": C._Key("vector", "a head gauge point [x, z] (3D: [x, y, z]) [m]")},
 }
 # the keys of a section that apply to some shapes (or dimensions) only
 _SHAPE_KEYS: dict[str, dict[Any, tuple[str, ...]]] = {
@@ -94,8 +94,11 @@ _INTRO = {
     "rectangle with orthogonal edges in 3D. Not allowed with numerics.periodic = true.",
     "basin": "A full-depth open-water strip (in 3D across the channel, over span) whose "
     "still-water level is held by moving particles between basins between scan chunks.",
-    "piping": "2D only: the piping check (heads at gauges, the exit gradient, the safety "
-    "factor) averaged over average_from <= t <= t_end; average_from < t_end.",
+    "piping": "The piping check (heads at gauges, the exit gradient, the safety "
+    "factor) averaged over average_from <= t <= t_end; average_from < t_end. In 3D the "
+    "gauges are [x, y, z] points and the exit box has 3D corners (across the channel: the "
+    "x-z box extruded over its span); the steady solver it is compared with takes the "
+    "scene's x-z section.",
     "design": "The sheet-pile design study (docs/guide_design.md): pile layouts and tip "
     "heights tried against water-level differences, each judged by the exit zone's safety "
     "factor. Needs [piping] with an exit zone and one porous polygon (the mound).",
@@ -125,6 +128,7 @@ def _minimal(dim: int) -> dict:
         unit = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
         raw["thin_wall"] = [{"origin": lo, "edge1": unit[0], "edge2": unit[1]}]
         raw["basin"] = [{"x_min": 0.0, "x_max": 0.5, "level": 0.5, "span": [0.0, 1.0]}]
+        raw["piping"] = {"datum": 0.0}
     return raw
 
 
@@ -218,9 +222,15 @@ def _escape(text: str) -> str:
 
 
 def _is_list(cls, key: str, spec: C._Key) -> bool:
-    """Whether a key takes a list of values that its _Key checks one by one."""
+    """Whether a key takes a list of values that its _Key checks one by one (a list of
+    vectors, such as the gauges, included)."""
     hint = typing.get_type_hints(cls).get(key) if cls else None
-    return typing.get_origin(hint) is tuple and spec.kind not in ("vector", "vertices")
+    if typing.get_origin(hint) is not tuple:
+        return False
+    if spec.kind not in ("vector", "vertices"):
+        return True
+    args = typing.get_args(hint)
+    return spec.kind == "vector" and bool(args) and typing.get_origin(args[0]) is tuple
 
 
 def _table(name: str, keys: dict[str, C._Key], defaults: dict, cls) -> list[str]:
@@ -231,8 +241,7 @@ def _table(name: str, keys: dict[str, C._Key], defaults: dict, cls) -> list[str]
             allowed = "a list, each " + allowed
         allowed = _escape(allowed).replace("'", '"')
         lines.append(
-            f"| `{key}` | {allowed} | {_default(name, key, defaults, cls)} | "
-            f"{_escape(spec.doc)} |"
+            f"| `{key}` | {allowed} | {_default(name, key, defaults, cls)} | {_escape(spec.doc)} |"
         )
     return lines
 

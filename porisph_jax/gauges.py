@@ -150,7 +150,8 @@ def inside_material(x, nbrs, boundary, facts, vol_f):
 
 def make_probe(scene: Scene, points, datum: float):
     """``probe(particles, nbrs) -> dict`` of jnp arrays: ``gauges`` (G,) heads [m];
-    ``head`` (Np,), ``gradient`` (Np, 2) and ``velocity`` (Np, 2) on the porous markers.
+    ``head`` (Np,), ``gradient`` (Np, D) (i = grad Piezo, all D components) and
+    ``velocity`` (Np, D) on the porous markers.
     """
     facts, boundary, params = scene.facts, scene.boundary, scene.params
     nf = facts.n_fluid

@@ -69,10 +69,11 @@ def safety_factor(i_vec, i_c):
 class ExitZoneSummary:
     """The hydraulic gradient over the points of an exit zone (§9), plain Python values.
 
-    n_points: points inside the zone; mean_abs / max_abs: mean and max |i|; argmax:
-    (x, z) of the max; mean_upward / max_upward: of i_up = -i_z; i_c: the critical
-    gradient; exceed: the (x, z) of every point with |i| > i_c; min_safety_factor:
-    i_c / max |i| (None where max |i| = 0).
+    n_points: points inside the zone; mean_abs / max_abs: mean and max |i| (the norm
+    over all D components); argmax: the point (D coordinates, (x, z) or (x, y, z)) of
+    the max; mean_upward / max_upward: of i_up = -i_z; i_c: the critical gradient;
+    exceed: every point with |i| > i_c; min_safety_factor: i_c / max |i| (None where
+    max |i| = 0).
     """
 
     n_points: int

@@ -1,12 +1,14 @@
 """The 3D caissons (configs/caisson3d_case1.toml, _case2.toml): the 2D sections extruded
-across a channel, laid as five rows of the 2D water, and a few steps at d = 40 mm (slow)."""
+across a channel, with the 2D files' [piping] on the mid-plane; laid as five rows of the
+2D water, and a few steps at d = 40 mm (slow)."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from porisph_jax import basins, geometry, simulate
+from porisph_jax import assessment, basins, geometry, simulate
 from porisph_jax.config import BasinSpec, SceneConfig, load_config
 from porisph_jax.scene import build_scene, generate
 
@@ -20,17 +22,18 @@ W = 0.1  # the channel width of the files [m]
 
 def with_width(cfg: SceneConfig, width: float) -> SceneConfig:
     """The same 3D caisson across a channel ``width`` [m] wide (y from 0 to width): the
-    tank, the caisson, the prisms' and basins' spans, the thin walls and the mid-plane
-    probes."""
+    tank, the caisson, the prisms' and basins' spans, the thin walls, the mid-plane
+    gauges and the exit box across the channel."""
     d = cfg.to_dict()
     d["wall"][0]["max"][1] = d["wall"][1]["max"][1] = width
     for item in d["fluid"] + d["porous"] + d["basin"]:
         item["span"] = [0.0, width]
-    for probe in d["probe"]:
-        probe["point"][1] = 0.5 * width
+    for gauge in d["piping"]["gauges"]:
+        gauge[1] = 0.5 * width
+    d["piping"]["exit_max"][1] = width
     for wall in d.get("thin_wall", []):
         wall["edge1"] = [0.0, width, 0.0]
-    keys = ("wall", "fluid", "porous", "basin", "probe", "thin_wall")
+    keys = ("wall", "fluid", "porous", "basin", "piping", "thin_wall")
     return cfg.override({k: d[k] for k in keys if k in d})
 
 
@@ -42,8 +45,8 @@ def _pair(case):
 @pytest.mark.parametrize("case", CASES, ids=["case1", "case2"])
 def test_the_3d_caisson_is_the_2d_section_across_the_channel(case):
     """Same levels, mound, material, caisson and piles in x-z; the tank, the caisson, the
-    mound, the water, the basins and the piles span the channel; the 17 gauges lie on
-    y = W / 2."""
+    mound, the water, the basins, the piles and the exit box span the channel; [piping]
+    is the 2D one's with the 17 gauges on y = W / 2."""
     flat, deep = _pair(case)
     assert deep.dim == 3 and deep.scene.dx == flat.scene.dx
     for key in ("t_end", "dt", "output_every", "dtype"):
@@ -59,14 +62,38 @@ def test_the_3d_caisson_is_the_2d_section_across_the_channel(case):
         assert b == BasinSpec(a.x_min, a.x_max, a.level, a.name, span=(0.0, W))
     m2, m3 = flat.porous[0], deep.porous[0]
     assert (m3.eps0, m3.d50, m3.gs) == (m2.eps0, m2.d50, m2.gs)
-    assert [(q.point[0], q.point[2]) for q in deep.probe] == list(flat.piping.gauges)
-    assert all(q.point[1] == 0.5 * W for q in deep.probe)
+    p2, p3 = flat.piping, deep.piping
+    assert [(g[0], g[2]) for g in p3.gauges] == list(p2.gauges)
+    assert all(g[1] == 0.5 * W for g in p3.gauges)
+    assert (p3.exit_min[0], p3.exit_min[2], p3.exit_max[0], p3.exit_max[2]) == (
+        p2.exit_min + p2.exit_max
+    )
+    assert (p3.exit_min[1], p3.exit_max[1]) == (0.0, W)
+    for key in ("datum", "average_from", "steady_tolerance"):
+        assert getattr(p3, key) == getattr(p2, key)
     assert len(deep.thin_wall) == len(flat.thin_wall)
     for a, b in zip(flat.thin_wall, deep.thin_wall, strict=True):
         assert (b.origin[0], b.origin[2]) == a.start and b.origin[1] == 0.0
         assert b.edge1 == (0.0, W, 0.0) and b.edge2 == pytest.approx(
             (0.0, 0.0, a.end[1] - a.start[1])
         )
+
+
+@pytest.mark.parametrize("case", CASES, ids=["case1", "case2"])
+def test_the_steady_section_of_the_3d_caisson_is_the_2d_one(case):
+    """The steady solver's section of the 3D file (the prism's polygon, the caisson's and
+    the piles' x-z extent, the basin levels) is the 2D file's, and so is its exit box in
+    x-z."""
+    flat, deep = _pair(case)
+    s2, s3 = (assessment.section_from_config(c) for c in (flat, deep))
+    for f in dataclasses.fields(s2):
+        a, b = getattr(s2, f.name), getattr(s3, f.name)
+        if isinstance(a, tuple):  # the piles' tops are 0.23 + 0.2 in 3D: to round-off
+            np.testing.assert_allclose(np.asarray(b, float), np.asarray(a, float), atol=1e-12)
+        else:
+            assert a == b, f.name
+    zone2, zone3 = assessment.exit_zone(flat), assessment.exit_zone(deep)
+    assert assessment.section_zone(zone3) == zone2
 
 
 @pytest.mark.parametrize("case", CASES, ids=["case1", "case2"])

@@ -322,7 +322,13 @@ PARSE_ERRORS = [
         "piping-gauge-3-components",
         _with(("piping", {"datum": 0.1, "gauges": [[0.1, 0.1, 0.1]]})),
         "piping.gauges[0]",
-        ["must have 2 components", "gauge point"],
+        ["must have 2 components", "gauge point [x, z]"],
+    ),
+    (
+        "piping-3d-gauge-2-components",
+        {**_BASE_3D, "piping": {"datum": 0.1, "gauges": [[0.1, 0.05, 0.1], [0.1, 0.1]]}},
+        "piping.gauges[1]",
+        ["must have 3 components", "gauge point [x, y, z]"],
     ),
     (
         "probe-no-point",

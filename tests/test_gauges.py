@@ -90,6 +90,44 @@ def test_marker_gradient_and_head_are_exact_for_a_linear_head():
     assert out["gauges"][0] == pytest.approx(0.3 + np.array([0.2, 0.1]) @ slope, abs=bound)
 
 
+PORE_3D = {  # PORE across a channel 0.1 m wide
+    "scene": {**PORE["scene"], "name": "pore3", "dim": 3},
+    "fluid": [{"shape": "box", "min": [0.0, 0.0, 0.0], "max": [0.4, 0.1, 0.3]}],
+    "wall": [
+        {"shape": "tank", "min": [0.0, 0.0, 0.0], "max": [0.4, 0.1, 0.4], "condition": "slip"}
+    ],
+    "porous": [{**PORE["porous"][0], "min": [0.0, 0.0, 0.0], "max": [0.4, 0.1, 0.16]}],
+}
+
+
+def test_marker_gradient_is_exact_for_a_linear_head_in_3d():
+    """PORE across a 0.1 m channel, every particle given P = rho g (phi - z) with phi
+    linear in x, y and z: every marker (the side walls' too) gets the three components
+    of grad phi to round-off, so |i| is the 3D norm of grad phi."""
+    jax.config.update("jax_enable_x64", True)
+    scene = build_scene(parse_config(PORE_3D))
+    x = np.asarray(scene.particles.x)
+    slope = np.array([0.07, 0.02, -0.03])
+    phi = 0.4 + x @ slope
+    part = scene.particles.set(p=jnp.asarray(RHO * G * (phi - x[:, -1])))
+    point = np.array([0.2, 0.05, 0.1])
+    probe = gauges.make_probe(scene, [point], datum=0.1)
+    facts = scene.facts
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(part.x, scene.boundary, facts)
+    )
+    out = jax.tree_util.tree_map(np.asarray, probe(part, nbrs))
+    porous = np.asarray(scene.boundary.porous.wall) == 0.0
+    seen = porous & (np.abs(out["head"]) > 0)
+    assert seen.sum() == porous.sum() and out["gradient"].shape[1] == 3
+    assert np.allclose(out["gradient"][seen], slope, atol=1e-9)
+    # the Shepard heads: exact up to the fluid centroid's offset, below |grad phi| d
+    px = np.asarray(scene.boundary.porous.x)[seen]
+    bound = np.linalg.norm(slope) * 0.02
+    assert np.abs(out["head"][seen] - (px @ slope + 0.3)).max() < bound
+    assert out["gauges"][0] == pytest.approx(0.3 + point @ slope, abs=bound)
+
+
 def test_marker_gradient_is_one_sided_at_the_material_surface():
     """A head linear in the material (z < 0.16) and with another slope in the open water
     above it, continuous at the surface (the seepage head under still water): every

@@ -78,3 +78,25 @@ def test_exit_zone_summary_rejects_an_empty_zone_and_bad_shapes():
         piping.exit_zone_summary(p, i, Box((10.0, 10.0), (11.0, 11.0)), 0.8)
     with pytest.raises(ValueError, match="shape"):
         piping.exit_zone_summary(p, i[:3], Box((0.0, 0.0), (1.0, 1.0)), 0.8)
+
+
+def test_exit_zone_summary_in_3d_is_the_2d_one_across_y_with_the_3d_norm():
+    """The 2D field laid on three planes y = 0, 0.5, 1 (a box across them): the same
+    mean and max |i| and upward parts as 2D, three times the points, the argmax in
+    (x, y, z); a y-component i_y = 0.3 on the planes enters |i| as the 3D norm."""
+    p2, i2 = _field()
+    ys = (0.0, 0.5, 1.0)
+    p3 = np.concatenate([np.insert(p2, 1, y, axis=1) for y in ys])
+    i3 = np.concatenate([np.insert(i2, 1, 0.0, axis=1) for _ in ys])
+    flat = piping.exit_zone_summary(p2, i2, Box((0.5, 0.5), (2.5, 1.0)), i_c=0.9)
+    zone = Box((0.5, 0.0, 0.5), (2.5, 1.0, 1.0))
+    deep = piping.exit_zone_summary(p3, i3, zone, i_c=0.9)
+    assert deep.n_points == 3 * flat.n_points
+    for key in ("mean_abs", "max_abs", "mean_upward", "max_upward", "min_safety_factor"):
+        assert getattr(deep, key) == pytest.approx(getattr(flat, key), rel=1e-14), key
+    assert deep.argmax == (2.0, 0.0, 1.0) and len(deep.exceed) == 3 * len(flat.exceed)
+    i3[:, 1] = 0.3
+    tilted = piping.exit_zone_summary(p3, i3, zone, i_c=0.9)
+    mags = np.sqrt(np.hypot([0.1, 0.2, 0.1, 0.2], [0.5, 0.5, 1.0, 1.0]) ** 2 + 0.3**2)
+    assert tilted.mean_abs == pytest.approx(mags.mean(), rel=1e-14)
+    assert tilted.mean_upward == pytest.approx(flat.mean_upward, rel=1e-14)
