@@ -80,6 +80,7 @@ def table(records: list[dict]) -> str:
 REFERENCES = {
     "caisson": "steady Darcy-Forchheimer solver on the same section (seepage)",
     "caisson_case1": "steady Darcy-Forchheimer solver on the same section (seepage)",
+    "caisson3d": "steady solver on the x-z section, the 2D SPH at the same d, uniform across y",
     "dam_break": "Koshizuka & Oka (1996) surge front",
     "forchheimer_column": "Forchheimer ODE of a falling column",
     "hydrostatic": "hydrostatic pressure",

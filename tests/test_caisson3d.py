@@ -142,3 +142,131 @@ def test_the_3d_caisson_runs_a_few_steps_at_d_40mm(case):
     assert int(result.particles.step) == 5 and result.n_outside == 0
     assert np.all(np.isfinite(u)) and np.all(np.isfinite(np.asarray(result.particles.p)))
     assert np.linalg.norm(u, axis=1).max() < 0.5
+
+
+def test_the_case_lays_probes_at_every_gauge_on_each_plane_across_the_width():
+    """cases.caisson3d: a [[probe]] per gauge and plane y, at the gauge's (x, z)."""
+    from porisph_jax.cases import caisson3d
+
+    cfg = _pair(CASES[0])[1]
+    ys = cfg.validation["width_probe_y"]
+    probed = caisson3d.with_width_probes(cfg, ys)
+    assert len(probed.probe) == len(cfg.probe) + 17 * len(ys)
+    by_name = {q.name: q.point for q in probed.probe}
+    for g, (x, _, z) in enumerate(cfg.piping.gauges):
+        for j, y in enumerate(ys):
+            assert by_name[caisson3d.probe_name(g, j)] == (x, y, z)
+    assert all(0.0 < y < W for y in ys)
+
+
+def test_the_case_reads_window_means_across_the_width_from_probes_csv(tmp_path):
+    """The window means of the probes' heads from probes.csv (outputs' columns), and each
+    gauge's range across y."""
+    from porisph_jax import outputs
+    from porisph_jax.cases import caisson3d
+
+    cfg = caisson3d.with_width_probes(_pair(CASES[0])[1].replace(probe=()), [0.02, 0.08])
+    header = outputs.probe_header(cfg)
+    n = len(cfg.probe)
+    t = np.array([0.0, 0.5, 1.0, 1.5])
+    heads = 0.1 + 0.001 * np.arange(n)[None, :] + t[:, None]  # head grows with t
+    rows = []
+    for k, ti in enumerate(t):
+        values = np.zeros((n, 6))  # head, pressure, u_x, u_y, u_z, porosity
+        values[:, 0] = heads[k]
+        rows.append(",".join(f"{v:.12g}" for v in [ti, 10 * k, *values.ravel()]))
+    path = tmp_path / outputs.PROBES_FILE
+    path.write_text(",".join(header) + "\n" + "\n".join(rows) + "\n")
+    names = [caisson3d.probe_name(g, j) for g in range(17) for j in range(2)]
+    got = caisson3d.window_heads(path, names, 0.5)
+    np.testing.assert_allclose(got, heads[1:].mean(axis=0), atol=1e-12)
+    spread = caisson3d.width_variation(got.reshape(17, 2))
+    np.testing.assert_allclose(spread, 0.001, atol=1e-12)
+    with pytest.raises(ValueError, match="no row"):
+        caisson3d.window_heads(path, names, 2.0)
+
+
+def test_the_case_judges_its_four_bounds_and_compares_with_the_2d_run():
+    """The judged metrics and their bounds from the [validation] table; a case's metrics
+    from the 3D and 2D summaries."""
+    from porisph_jax.cases import caisson3d
+
+    val = _pair(CASES[0])[1].validation
+    bounds = caisson3d.thresholds(val)
+    assert bounds["gauge_rms_steady_case1"] == 8e-3 and bounds["gauge_rms_2d_case2"] == 3e-3
+    assert bounds["width_variation_case1"] == 2e-3 and bounds["sheet_pile_ratio_sph"] == 0.3
+    assert len(bounds) == 7
+
+    def summary(sph, exit_mean):
+        zone = {"sph": {"mean_abs": exit_mean}, "steady": {"mean_abs": 0.33}}
+        zone["mean_abs_ratio"] = exit_mean / 0.33
+        gauges = {"sph": sph, "rms": 0.004, "max": 0.006, "window_std_max": 0.001}
+        piping = {"gauges": gauges, "exit_zone": zone, "gradient_field": {"rms": 0.04}}
+        level = {"target": 0.565, "window_mean": 0.566, "last": 0.565}
+        return {"piping": piping, "basins": {"sea": level, "moved_total": 3}}
+
+    deep, flat = summary([0.1, 0.2], 0.30), summary([0.103, 0.196], 0.27)
+    m = caisson3d.case_metrics("case1", deep, flat, [[0.1, 0.1015], [0.2, 0.2]])
+    assert m["gauge_rms_2d_case1"] == pytest.approx(np.sqrt((0.003**2 + 0.004**2) / 2))
+    assert m["gauge_max_2d_case1"] == pytest.approx(0.004)
+    assert m["width_variation_case1"] == pytest.approx(0.0015)
+    assert m["gauge_rms_steady_case1"] == 0.004 and m["exit_mean_2d_case1"] == 0.27
+    assert m["exit_ratio_error_case1"] == pytest.approx(0.03 / 0.33)
+    assert m["level_error_case1"] == pytest.approx(0.001)
+
+
+def test_the_case_runs_both_cases_in_3d_and_2d_and_writes_one_record(tmp_path, monkeypatch):
+    """cases.caisson3d.run with the job replaced by one that writes probes.csv and returns
+    a summary: four runs (3D and 2D of each case) into dx0.02/<name>, the judged metrics
+    and the particle counts in the record."""
+    from porisph_jax import cases, outputs
+    from porisph_jax.cases import caisson3d
+
+    ran = []
+
+    def fake_run(cfg, out_dir, progress=True):
+        ran.append((cfg.scene.name, cfg.dim, cfg.scene.dx, Path(out_dir)))
+        Path(out_dir).mkdir(parents=True)
+        n = len(cfg.probe)
+        if n:
+            row = [1.0, 100, *np.tile([0.3, 0.0, 0.0, 0.0, 0.0, 0.5], n)]
+            text = ",".join(outputs.probe_header(cfg)) + "\n" + ",".join(map(str, row)) + "\n"
+            (Path(out_dir) / outputs.PROBES_FILE).write_text(text)
+        exit_mean = 0.3 if cfg.scene.name.endswith("case1") else 0.06
+        zone = {"sph": {"mean_abs": exit_mean}, "steady": {"mean_abs": exit_mean}}
+        gauges = {"sph": [0.05] * 17, "rms": 0.004, "max": 0.006, "window_std_max": 0.001}
+        piping = {
+            "gauges": gauges,
+            "exit_zone": {**zone, "mean_abs_ratio": 1.0},
+            "gradient_field": {"rms": 0.04, "markers": 10},
+        }
+        level = {"target": 0.5, "window_mean": 0.5, "last": 0.5}
+        solver = {"steps": 100, "step_ms": 10.0}
+        return {
+            "scene": cfg.scene.name,
+            "n_particles": 1000 * cfg.dim,
+            "n_fluid": 100 * cfg.dim,
+            "wall_s": 1.0,
+            "compile_s": 0.5,
+            "solver": solver,
+            "piping": piping,
+            "basins": {"sea": level},
+        }
+
+    monkeypatch.setattr(caisson3d.job, "run_config", fake_run)
+    rec = caisson3d.run(cases.load_case("caisson3d"), progress=False, out_root=tmp_path)
+    names = [(name, dim) for name, dim, _, _ in ran]
+    assert names == [
+        ("caisson3d_case1", 3),
+        ("caisson_case1", 2),
+        ("caisson3d_case2", 3),
+        ("caisson_case2", 2),
+    ]
+    assert all(dx == 0.02 and out.parent == tmp_path / "dx0.02" for _, _, dx, out in ran)
+    assert rec["passed"] is True and set(rec["checks"]) == set(rec["thresholds"])
+    assert rec["metrics"]["width_variation_case1"] == 0.0
+    assert rec["metrics"]["sheet_pile_ratio_sph"] == pytest.approx(0.2)
+    assert (rec["n_particles"], rec["case2"]["n_particles"]) == (3000, 3000)
+    assert rec["runs_2d"]["case1"]["n_particles"] == 2000
+    assert rec["width"] == pytest.approx(W) and rec["dim"] == 3
+    assert cases.record_seconds(rec) == pytest.approx(4 * 1.5)

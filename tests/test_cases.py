@@ -307,3 +307,12 @@ def test_expected_run_time_is_the_record_at_the_judged_d(tmp_path):
     rec("caisson", 0.01, 200.0, case2={"wall_s": 300.0, "compile_s": 3.0})
     (tmp_path / "other.json").write_text(json.dumps([1, 2]))  # not a record
     assert cases.expected_seconds(tmp_path) == {"caisson": 505.0, "hydrostatic": 102.0}
+
+
+def test_the_run_time_of_a_3d_case_counts_its_2d_runs():
+    from porisph_jax import cases
+
+    part = {"wall_s": 10.0, "compile_s": 1.0}
+    rec = {"wall_s": 100.0, "compile_s": 5.0, "case2": {"wall_s": 90.0, "compile_s": 4.0}}
+    rec["runs_2d"] = {"case1": part, "case2": part}
+    assert cases.record_seconds(rec) == 100.0 + 5.0 + 90.0 + 4.0 + 2 * 11.0

@@ -30,6 +30,7 @@ CASES = [
     "porous_block_at_rest",
     "thin_wall_3d",
     "caisson",
+    "caisson3d",
 ]
 
 

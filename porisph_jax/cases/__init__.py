@@ -33,8 +33,12 @@ CASES = {
     "sheet_pile_column": "porisph_jax.cases.porous_column",
     "porous_block_at_rest": "porisph_jax.cases.porous_column",
     "caisson": "porisph_jax.cases.caisson",
+    "caisson3d": "porisph_jax.cases.caisson3d",
 }
-CONFIGS = {"caisson": "caisson_case1.toml"}  # cases whose config is a user config (configs/)
+CONFIGS = {  # cases whose config is a user config (configs/)
+    "caisson": "caisson_case1.toml",
+    "caisson3d": "caisson3d_case1.toml",
+}
 
 
 def config_path(name: str) -> Path:
@@ -110,10 +114,12 @@ def run_case(
 
 def record_seconds(rec: dict) -> float:
     """Run time of a result record [s]: its wall + compile time, with the caisson's Case 2
-    (``case2``)."""
+    (``case2``) and the 2D runs a 3D case compares with (``runs_2d``)."""
     total = rec["wall_s"] + rec["compile_s"]
-    if "case2" in rec:
-        total += rec["case2"]["wall_s"] + rec["case2"]["compile_s"]
+    parts = [rec["case2"]] if "case2" in rec else []
+    parts += list(rec.get("runs_2d", {}).values())
+    for part in parts:
+        total += part["wall_s"] + part["compile_s"]
     return float(total)
 
 
