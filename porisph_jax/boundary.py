@@ -95,6 +95,30 @@ def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
     return jnp.where(has, jnp.sum(weight * carried, axis=1) / jnp.where(has, total, 1.0), 0.0)
 
 
+SUBMERGED_FRACTION = 0.3  # of the submerged sum: the least a marker in the water sees
+
+
+def submerged(vol_all, mpairs, boundary, n_wall: int):
+    """(n_solid,) bool: the boundary particles whose marker lies in the water, its fluid
+    kernel sum sum_i V_i W_Ji at least SUBMERGED_FRACTION of what it sees submerged
+    (``Boundary.wet_sum``); thin-wall particles always count (both their faces are
+    wetted where either is). Beside still water a marker half a spacing below the
+    surface sees 0.78 of its submerged sum (0.46 in the corner of a 3-D tank), one half
+    a spacing above it 0.22, the next 0.004 (d = 10 mm in 2-D, 20 mm in 3-D).
+
+    [beyond the thesis] A wall rising above the water fills the support of the particles
+    at the waterline on the air side too: their outward normal tilts away from the wall
+    (16 degrees at d = 10 mm) and the surface gradient, taken along it, pushes them off
+    the wall at 0.2 g. The wall particles stand for the mirror image of the water; where
+    their marker is dry there is no water to mirror, and the free-surface rows take
+    them as air (``step.surface_stage``).
+    """
+    fluid_sum = jnp.sum(operators.gather(vol_all, mpairs) * mpairs.w, axis=1)
+    wet = fluid_sum >= SUBMERGED_FRACTION * boundary.wet_sum
+    thin = jnp.arange(fluid_sum.shape[0]) >= n_wall
+    return wet | thin
+
+
 def neumann_pair_pressure(p_rows, p_all, force_marker_all, pairs, is_fluid_nbr, rho):
     """Neighbour pressures of the fluid rows in the corrector's pressure gradient, (R, K).
 

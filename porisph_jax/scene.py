@@ -856,6 +856,7 @@ def scene_facts(cfg: SceneConfig, ps: ParticleSet) -> SceneFacts:
         surface_relaxation=method.surface_relaxation,
         mixed_relaxation=method.mixed_relaxation if porous else "off",
         surface_wall_cover=method.surface_wall_cover if walls else "particles",
+        surface_dry_walls=method.surface_dry_walls and walls and cfg.numerics.free_surface,
     )
 
 

@@ -13,7 +13,9 @@ follow from the scheme and from the scene itself:
   compressed (``ppe.relaxed_rows``) and where lattices meet, aimed at the fill's kernel
   sum in the rows that met in the fill (``step.initial_kernel_sum``), at the lattice's
   s0 in the others; a wall covers in
-  the free-surface scan only behind its surface (``free_surface.behind_walls``).
+  the free-surface scan only behind its surface (``free_surface.behind_walls``), and
+  its particles above the water are air to the free-surface rows
+  (``boundary.submerged``).
 * ``"thesis"``, the seed thesis' method as written, for comparison: its PPE (§5 as
   written), the symmetric pressure gradient without any correction for the pore
   lattice, P = 0 on the free-surface particles, its cover rule, hk = 1.2 d.
@@ -58,6 +60,7 @@ class Scheme:
     surface_relaxation: str
     mixed_relaxation: str
     surface_wall_cover: str
+    surface_dry_walls: bool  # dry wall particles are air to the surface rows (step)
     widen_kernel: bool  # hk widened for low porosity (:func:`h_over_d`)
 
 
@@ -69,6 +72,7 @@ PORISPH = Scheme(
     surface_relaxation="compressed",
     mixed_relaxation="fill",
     surface_wall_cover="behind",
+    surface_dry_walls=True,
     widen_kernel=True,
 )
 THESIS = Scheme(
@@ -79,6 +83,7 @@ THESIS = Scheme(
     surface_relaxation="off",
     mixed_relaxation="off",
     surface_wall_cover="particles",
+    surface_dry_walls=False,
     widen_kernel=False,
 )
 SCHEMES = {s.name: s for s in (PORISPH, THESIS)}

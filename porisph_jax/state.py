@@ -84,6 +84,9 @@ class SceneFacts:
       surface_wall_cover: "particles" (every wall particle in the free-surface scan's
         cone or disc covers, the thesis) or "behind" (only those whose wall surface the
         scan point lies behind, ``free_surface.behind_walls``).
+      surface_dry_walls: the wall particles whose marker lies above the water
+        (``boundary.submerged``) count as air in the free-surface geometry and the
+        pressure gradient (``step.surface_stage``); False: every wall particle counts.
       skin: neighbour-list skin ``dr_threshold`` [m].
       cg_maxiter: CG iteration cap.
       coarse_cell: the CG preconditioner's coarse cells, in units of d (0: Jacobi
@@ -112,6 +115,7 @@ class SceneFacts:
     surface_relaxation: str = "off"
     mixed_relaxation: str = "off"
     surface_wall_cover: str = "particles"
+    surface_dry_walls: bool = False
 
     @property
     def coarse_size(self) -> float:

@@ -250,6 +250,7 @@ class Surface(NamedTuple):
     surface: Array  # (n_fluid,) bool free-surface rows (Dirichlet)
     geometry: free_surface.SurfaceGeometry | None
     p_surface: Array  # (n_fluid,) their Dirichlet value
+    vol_all: Array  # (N,) the volumes the geometry and the pressure gradient see
 
 
 def surface_stage(loc: Local, pred: Predicted, boundary, params, facts) -> Surface:
@@ -258,15 +259,19 @@ def surface_stage(loc: Local, pred: Predicted, boundary, params, facts) -> Surfa
     nf = facts.n_fluid
     zeros = jnp.zeros((nf,), loc.x.dtype)
     if not facts.free_surface:
-        return Surface(jnp.zeros((nf,), bool), None, zeros)
-    geometry = free_surface.surface_geometry(loc.vol_all, loc.pairs)
-    surface = free_surface.detect(loc.vol_all, loc.pairs, loc.medium.eps, facts, geometry, boundary)
+        return Surface(jnp.zeros((nf,), bool), None, zeros, loc.vol_all)
+    vol_all = loc.vol_all
+    if facts.surface_dry_walls:  # dry wall particles are air (``boundary.submerged``)
+        wet = bc.submerged(loc.vol_all, loc.mpairs, boundary, facts.n_wall)
+        vol_all = _concat(loc.vol_f, jnp.where(wet, loc.vol_all[nf:], 0.0), facts)
+    geometry = free_surface.surface_geometry(vol_all, loc.pairs)
+    surface = free_surface.detect(vol_all, loc.pairs, loc.medium.eps, facts, geometry, boundary)
     if not facts.surface_offset:
-        return Surface(surface, geometry, zeros)
+        return Surface(surface, geometry, zeros, vol_all)
     value = free_surface.dirichlet_value(
         pred.force, geometry.normal, loc.vol_f, params.rho, facts.dim
     )
-    return Surface(surface, geometry, jnp.where(surface, value, 0.0))
+    return Surface(surface, geometry, jnp.where(surface, value, 0.0), vol_all)
 
 
 class Relaxation(NamedTuple):
@@ -422,9 +427,10 @@ def pressure_gradient(p_new, p_all, p_pairs, loc: Local, surf: Surface, rel: Rel
     repulsive with a spurious part that scales with the pressure change across one
     support instead. Free-surface rows take the mirrored gradient of §7 (with the
     surface offset, of the difference form divided by :func:`surface_moment` in the
-    pores).
+    pores). The volumes are the surface stage's (dry wall particles are air, with
+    ``facts.surface_dry_walls``).
     """
-    pairs, vol_all = loc.pairs, loc.vol_all
+    pairs, vol_all = loc.pairs, surf.vol_all
     grad_sym = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
     renormalise = facts.porous and facts.pressure_gradient == "interface_shifted"
     grad_p = grad_sym

@@ -107,3 +107,25 @@ def test_the_gradient_sees_the_neumann_wall_pressure_of_the_ppe():
         np.asarray(got)[np.asarray(wall)], np.asarray(want)[np.asarray(wall)]
     )
     np.testing.assert_allclose(np.asarray(got)[np.asarray(is_fluid & pairs.valid)], 1.0e4)
+
+
+def test_the_wall_particles_above_the_water_are_dry_and_those_below_it_wet():
+    """boundary.submerged: a marker whose fluid kernel sum is at least half its submerged
+    one lies in the water. In the tank (water 0.1 m deep, walls to 0.2 m) the side walls'
+    markers below the surface are wet, those a support above it dry, the floor's wet."""
+    scene = _tank()
+    facts, x = scene.facts, scene.particles.x
+    nbrs = neighbors.neighbor_fn(facts).allocate(
+        neighbors.union_positions(x, scene.boundary, facts)
+    )
+    mpairs = neighbors.marker_pairs(x, scene.boundary, nbrs, facts)
+    vol_all = scene.particles.mass / 1000.0  # open water: V = m / rho_w for every particle
+    wet = np.asarray(boundary.submerged(vol_all, mpairs, scene.boundary, facts.n_wall))
+    marker = np.asarray(x[facts.n_fluid :] + scene.boundary.dist[:, None] * scene.boundary.normal)
+    side = np.abs(scene.boundary.normal[:, 0]) > 0.5
+    below = marker[:, 1] < 0.1 - 0.5 * D
+    above = marker[:, 1] > 0.1 + 2 * facts.h
+    assert wet[np.asarray(side) & below].all()
+    assert not wet[np.asarray(side) & above].any()
+    assert (np.asarray(side) & above).sum() > 4
+    assert wet[np.asarray(scene.boundary.normal[:, 1]) > 0.5].all()  # the floor

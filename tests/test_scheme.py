@@ -67,6 +67,7 @@ def test_the_two_schemes_differ_in_every_choice_of_the_method():
         "surface_relaxation",
         "mixed_relaxation",
         "surface_wall_cover",
+        "surface_dry_walls",
         "widen_kernel",
     ):
         assert getattr(a, field) != getattr(b, field), field

@@ -524,3 +524,38 @@ def test_the_water_volume_sees_a_compressed_interior():
     assert float(stats.volume) == pytest.approx(0.95 * nominal, rel=2e-3)
     assert float(stats.density_error) == pytest.approx(1 / 0.95 - 1, rel=0.05)
     assert float(stats.density_error_max) >= float(stats.density_error)
+
+
+def _corner_normal(wall_top: float, dry_walls: bool) -> np.ndarray:
+    """The outward normal (2,) of the free-surface particle in the corner of still water
+    (0.2 m deep, d = 10 mm) and a side wall rising to ``wall_top``."""
+    d = 0.01
+    raw = {
+        "scene": {"name": "corner", "dim": 2, "dx": d, "dt": 5e-4},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.2]}],
+        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, wall_top], "condition": "slip"}],
+    }
+    scene = build_scene(config.parse_config(raw))
+    facts = dataclasses.replace(scene.facts, surface_dry_walls=dry_walls)
+    particles, nbrs = scene.particles, _nbrs(scene)
+    loc = step_mod.local(particles, nbrs, scene.boundary, scene.params, facts, None)
+    pred = step_mod.predictor(particles, loc, scene.boundary, scene.params, facts)
+    surf = step_mod.surface_stage(loc, pred, scene.boundary, scene.params, facts)
+    x = np.asarray(particles.x[: facts.n_fluid])
+    k = int(np.argmin(np.abs(x[:, 0] - 0.5 * d) + np.abs(x[:, 1] - (0.2 - 0.5 * d))))
+    assert bool(surf.surface[k])
+    return np.asarray(surf.geometry.normal[k])
+
+
+def test_a_wall_above_the_water_does_not_tilt_the_surface_normal_at_the_waterline():
+    """With the wall particles whose marker is dry taken as air (the scheme's
+    ``surface_dry_walls``, ``boundary.submerged``), the waterline particle beside a wall
+    that rises 0.1 m above the water has the vertical normal of a flat surface, as beside
+    a wall that ends at the water; with every wall particle counted it tilts off the
+    wall (and the surface gradient along it would push the particle off the wall)."""
+    n_low = _corner_normal(0.2, True)
+    n_tall = _corner_normal(0.3, True)
+    n_counted = _corner_normal(0.3, False)
+    np.testing.assert_allclose(n_low, [0.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(n_tall, [0.0, 1.0], atol=1e-6)
+    assert n_counted[0] > 0.2  # tilted away from the left wall
