@@ -66,14 +66,18 @@ def test_merge_replaces_the_same_case_d_and_dtype():
 
 
 @pytest.mark.integration
-def test_gpu_script_runs_the_3d_scene_at_tiny_size(tmp_path):
-    out = tmp_path / "gpu.json"
+def test_gpu_script_runs_the_3d_scenes_at_tiny_size(tmp_path):
+    """The 3D caisson (benchmarks/scale_3d.py, one timed step at d = 40 mm across 0.2 m)
+    and the 3D column (scene3d) of the GPU script, on the CPU."""
+    out, caisson = tmp_path / "gpu.json", tmp_path / "caisson.json"
     env = dict(
         os.environ,
         PYTHON=sys.executable,
         PORISPH_SKIP_INSTALL="1",
         PORISPH_BENCH_OUT=str(out),
         PORISPH_BENCH_ARGS="--dx 0.04 0.033 --steps 2 --repeats 1",
+        PORISPH_CAISSON3D_OUT=str(caisson),
+        PORISPH_CAISSON3D_ARGS="--dx 0.04 --width 0.2 --steps 1 --repeats 1",
         JAX_PLATFORMS="cpu",
     )
     subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_run.sh")], env=env, check=True)
@@ -81,6 +85,9 @@ def test_gpu_script_runs_the_3d_scene_at_tiny_size(tmp_path):
     assert [r["dx"] for r in recs] == [0.04, 0.033]
     assert all(r["dim"] == 3 and r["steps"] == 2 and FIELDS <= set(r) for r in recs)
     assert recs[0]["n_particles"] < recs[1]["n_particles"]
+    (run,) = json.loads(caisson.read_text())["runs_3d"]
+    assert (run["dx"], run["width"], run["dtype"], run["stage"]) == (0.04, 0.2, "float32", "done")
+    assert run["step_s"] > 0 and run["cg_iters_median"] > 0 and run["projected_flow_hours"] > 0
 
 
 def test_csr_matrix_is_the_matrix_free_operator():
