@@ -63,12 +63,22 @@ def central_fd(f, theta, rel=1e-5):
     return np.stack(out, axis=-1)
 
 
-def test_terminal_velocity_gradient_column(column):
+@pytest.fixture(scope="module")
+def column_velocity(column):
+    """The column's Darcy velocity after 200 steps (a probe every 50) as a function of
+    the (alpha, beta) factors, and one compiled function giving it with its forward-mode
+    Jacobian."""
+    _, scene = column
+    model = dj.Model(scene, KEYS, n_steps=200, every=50, probes=(dj.Probe("velocity"),))
+    u_end = lambda th: model.outputs(th).records[-1, 0]  # noqa: E731
+    return u_end, value_and_jacfwd(u_end)
+
+
+def test_terminal_velocity_gradient_column(column, column_velocity):
     """d(terminal Darcy velocity)/d(alpha, beta factors) of the periodic Forchheimer
     column: forward mode against central FD and the closed form U_inf(a, b)."""
-    cfg, scene = column
-    model = dj.Model(scene, KEYS, n_steps=200, every=50, probes=(dj.Probe("velocity"),))
-    fj = value_and_jacfwd(lambda th: model.outputs(th).records[-1, 0])
+    cfg, _ = column
+    _, fj = column_velocity
     theta = np.array([1.0, 1.0])
     fwd, u_end = (np.asarray(v) for v in fj(jnp.asarray(theta)))
     fd = central_fd(lambda th: fj(jnp.asarray(th))[1], theta)
@@ -83,13 +93,11 @@ def test_terminal_velocity_gradient_column(column):
     assert np.max(np.abs(fwd - analytic) / np.abs(analytic)) < 5e-3
 
 
-def test_forward_equals_reverse_column(column):
+def test_forward_equals_reverse_column(column_velocity):
     """jax.jacfwd and jax.grad (checkpoint per chunk) of the column's velocity."""
-    _, scene = column
-    model = dj.Model(scene, KEYS, n_steps=40, every=10, probes=(dj.Probe("velocity"),))
-    u_end = lambda th: model.outputs(th).records[-1, 0]  # noqa: E731
+    u_end, fj = column_velocity
     theta = jnp.ones(2)
-    fwd = np.asarray(jax.jit(jax.jacfwd(u_end))(theta))
+    fwd = np.asarray(fj(theta)[0])
     rev = np.asarray(jax.jit(jax.grad(u_end))(theta))
     assert np.all(np.abs(fwd) > 0)
     assert np.max(np.abs(fwd - rev) / np.abs(fwd)) <= 1e-6
@@ -168,23 +176,28 @@ def twin_observations(scene, every=5, truth=(1.3, 0.7)):
     return cal.synthetic_observations(scene, template, dict(zip(KEYS, truth, strict=True)))
 
 
-@pytest.mark.parametrize("method", ["gauss-newton", pytest.param("lbfgs", marks=pytest.mark.slow)])
-def test_twin_calibration_recovers_truth(column, method):
-    """Observations made with alpha, beta factors (1.3, 0.7); the fit from (1, 1)."""
+@pytest.fixture(scope="module")
+def twin(column):
+    """The column and its twin observations (made with the factors 1.3, 0.7)."""
     _, scene = column
-    obs = twin_observations(scene)
+    return scene, twin_observations(scene)
+
+
+@pytest.mark.parametrize("method", ["gauss-newton", pytest.param("lbfgs", marks=pytest.mark.slow)])
+def test_twin_calibration_recovers_truth(twin, method):
+    """Observations made with alpha, beta factors (1.3, 0.7); the fit from (1, 1)."""
+    scene, obs = twin
     res = cal.calibrate(scene, obs, method=method, max_iter=30)
     np.testing.assert_allclose(res.values, [1.3, 0.7], rtol=0.02)
     assert res.history[0]["misfit"] > 1e3 * res.misfit
     assert res.jacobian.shape == (10, 2) and np.all(np.isfinite(res.std_error))
 
 
-def test_twin_calibration_with_the_difference_jacobian(column):
+def test_twin_calibration_with_the_difference_jacobian(twin):
     """Gauss-Newton on the central-difference Jacobian (jacobian="fd") recovers the twin
     truth too, and its Jacobian at the fit agrees with forward mode's (the column's
     residuals are smooth in ln theta: a step of 1e-3 differs by its O(h^2) only)."""
-    _, scene = column
-    obs = twin_observations(scene)
+    scene, obs = twin
     res = cal.calibrate(scene, obs, max_iter=30, jacobian="fd", fd_step=1e-3)
     np.testing.assert_allclose(res.values, [1.3, 0.7], rtol=0.02)
     assert res.history[0]["misfit"] > 1e3 * res.misfit
@@ -197,9 +210,8 @@ def test_twin_calibration_with_the_difference_jacobian(column):
 
 
 @pytest.mark.slow
-def test_bounds_are_respected(column):
-    _, scene = column
-    obs = twin_observations(scene)
+def test_bounds_are_respected(twin):
+    scene, obs = twin
     obs = cal.Observations(
         obs.series, obs.parameters, {"porous[0].alpha_factor": (0.5, 1.1)}, obs.every
     )
@@ -292,7 +304,8 @@ def test_cli_calibrate_bad_input(tmp_path, capsys):
     obs = tmp_path / "obs.toml"
     obs.write_text('[[series]]\nkind = "level"\ntimes = [0.1]\nvalues = [0.2]\nat = [0.1]\n')
     cfg = str(cases.config_path("forchheimer_column"))
-    assert cli.main(["calibrate", cfg, str(obs), "--fit", "scene.dx"]) == 2
+    # --fit is checked on the built scene: built at the column fixture's d = 20 mm
+    assert cli.main(["calibrate", cfg, str(obs), "--fit", "scene.dx", "--dx", "0.02"]) == 2
     assert "scene.dx" in capsys.readouterr().err
     assert cli.main(["calibrate", cfg, str(tmp_path / "missing.toml")]) == 2
     assert "missing.toml" in capsys.readouterr().err

@@ -145,12 +145,12 @@ def test_fluid_in_a_polygon_material_fills_its_height_in_whole_rows():
     np.testing.assert_allclose(mass[inside], 1000.0 * 0.5 * s * 0.13 / 9, rtol=1e-12)
 
 
-def test_du_plessis_is_finite_with_finite_gradients_at_eps_one():
+def test_du_plessis_is_finite_with_finite_gradients_at_eps_one(layered):
     alpha, beta = porosity.du_plessis(jnp.array([0.4, 0.999999, 1.0]))
     assert np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))
     assert float(alpha[2]) == 0.0 and float(beta[2]) == 0.0
 
-    params = _scene([_MAT]).params  # any params with nu, cm
+    params = layered[0].params  # any params with nu, cm
     sums = jnp.array([[1.0, 0.01, 0.0, 1.0, 0.0, 1.0]])
 
     def a_of(eps):
@@ -164,8 +164,8 @@ def test_du_plessis_is_finite_with_finite_gradients_at_eps_one():
 _MAT = {"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.1], "eps0": 0.4, "d50": 0.01}
 
 
-def test_coefficients_match_the_formulas_of_method_1():
-    params = _scene([_MAT]).params
+def test_coefficients_match_the_formulas_of_method_1(layered):
+    params = layered[0].params  # nu = 1e-6, cm = 0.34
     for eps, d50 in ((0.4, 0.01), (0.5, 0.0031), (0.35, 1e-4)):
         sums = jnp.array([[2.0, 2.0 * d50, 0.0, 2.0, 0.0, 2.0]])  # weight 2, closure
         m = porosity.coefficients(jnp.array([eps]), sums, params)
@@ -235,9 +235,9 @@ def test_stiff_periodic_column_runs_stable_at_the_darcy_limit():
     np.testing.assert_allclose(u, 9.81 / a, rtol=1e-2)
 
 
-def test_darcy_forchheimer_coefficients_give_openfoams_drag():
+def test_darcy_forchheimer_coefficients_give_openfoams_drag(layered):
     """alpha, beta from OpenFOAM's d, f reproduce its source -(nu d + |U| f / 2) U."""
-    params = _scene([_MAT]).params
+    params = layered[0].params
     nu = float(params.nu)
     for eps0, d50, d, f in ((0.4, 0.01, 2.0e6, 800.0), (0.498, 0.0031, 3.5e7, 4.0e3)):
         alpha, beta = porosity.from_darcy_forchheimer(d, f, eps0, d50)

@@ -138,7 +138,9 @@ def test_nan_during_the_run_names_step_field_particle_and_keeps_last_good(scene)
 def test_absurd_time_step_is_stopped_by_the_cfl_check(scene):
     # dt = 10 s: finite but meaningless values; the CFL check stops the run and says
     # which dt would do
-    huge = dataclasses.replace(scene, params=scene.params.set(dt=jnp.asarray(10.0)))
+    huge = dataclasses.replace(
+        scene, params=scene.params.set(dt=jnp.full_like(scene.params.dt, 10.0))
+    )
     with pytest.raises(simulate.SimulationError) as info:
         simulate.run(huge, 100.0, chunk_steps=5)
     message = str(info.value)
@@ -152,14 +154,15 @@ def test_adaptive_run_redoes_a_chunk_over_the_cfl_limit_at_a_smaller_step(scene)
     # a control that always asks for dt = 0.1 s (CFL ~ 4 at 0.5 m/s): each chunk is
     # redone from its start at a step that keeps the measured speed under half the
     # limit, so the run finishes instead of stopping, at CFL <= 1 in every step
+    # (chunks of 2 steps: two programs, the 2-step chunk and the last one's 1 step)
     asked = []
 
     def greedy(stats, dt):
         asked.append(dt)
         return 0.1
 
-    result = simulate.run(scene, 0.2, chunk_steps=5, dt_control=greedy)
-    assert float(result.particles.t) == pytest.approx(0.2)
+    result = simulate.run(scene, 0.15, chunk_steps=2, dt_control=greedy)
+    assert float(result.particles.t) == pytest.approx(0.15)
     assert np.all(result.stats["cfl"] <= simulate.CFL_LIMIT)
     assert len(asked) >= 2 and max(asked) < 0.1  # every chunk ran at a reduced step
 
@@ -170,22 +173,15 @@ def test_run_ends_at_t_end_with_a_shorter_last_chunk(scene):
     assert float(result.particles.t) == pytest.approx(0.025)
 
 
-def test_reallocation_grows_the_buffer_until_the_chunk_fits():
-    # a falling block that packs against the floor inside one chunk: with no spare
-    # capacity the buffer must grow on each reallocation (reallocated at the same size
-    # it would overflow forever)
-    cfg = config.parse_config(
-        {
-            "scene": {"name": "pack", "dim": 2, "dx": 0.02, "t_end": 0.05, "dt": 1e-3},
-            "fluid": [
-                {"shape": "box", "min": [0.1, 0.0], "max": [0.2, 0.06], "velocity": [0.0, -10.0]}
-            ],
-            "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.2]}],
-        }
-    )
-    scene = build_scene(cfg, check_dt=False)  # 10 m/s at dt = 1 ms: above the dt bound
+def test_reallocation_grows_the_buffer_until_the_chunk_fits(scene):
+    # the block on the floor driven into it at 10 m/s packs against it within a chunk:
+    # with no spare capacity the buffer must grow on each reallocation (reallocated at
+    # the same size it would overflow forever)
+    nf = scene.facts.n_fluid
+    down = scene.particles.u.at[:nf].set(jnp.asarray([0.0, -10.0]))
+    scene = dataclasses.replace(scene, particles=scene.particles.set(u=down))
     try:
-        result = simulate.run(scene, 0.05, chunk_steps=50, capacity_multiplier=1.0)
+        result = simulate.run(scene, 0.05, chunk_steps=10, capacity_multiplier=1.0)
     except simulate.SimulationError as err:  # a clear stop is acceptable, a hang is not
         assert "CFL" in str(err) or "overflowed" in str(err) or "non-finite" in str(err)
     else:

@@ -8,6 +8,7 @@ through the sub-jaxprs (``while`` of the CG, ``custom_linear_solve``, ``pjit`` .
 """
 
 import dataclasses
+import functools
 from collections import Counter
 
 import jax
@@ -47,6 +48,13 @@ def _nbrs(scene):
     return neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(scene.particles.x, scene.boundary, facts)
     )
+
+
+@functools.cache
+def _jit_step(facts):
+    """``jax.jit(make_step(facts))``, one per ``SceneFacts``: the tests that step scenes
+    with equal facts (and arrays of equal shapes) share one compilation."""
+    return jax.jit(make_step(facts))
 
 
 def _sub_jaxprs(params):
@@ -130,9 +138,10 @@ def test_no_thin_wall_code_without_thin_walls():
 @pytest.fixture(scope="module")
 def at_rest():
     scene = _scene(walls=True, free_surface=True, turbulence=True, depth=0.1)
-    step = jax.jit(make_step(scene.facts))
     nbrs = _nbrs(scene)
-    new, new_nbrs, stats = step(scene.particles, nbrs, scene.boundary, scene.params)
+    new, new_nbrs, stats = _jit_step(scene.facts)(
+        scene.particles, nbrs, scene.boundary, scene.params
+    )
     return scene, new, new_nbrs, jax.tree_util.tree_map(np.asarray, stats)
 
 
@@ -172,9 +181,7 @@ def test_one_step_surface_pressure_is_hydrostatic_half_a_cell_down(at_rest):
 def test_one_step_pressure_is_zero_on_the_surface_particles_in_thesis_mode():
     scene = _scene(walls=True, free_surface=True, turbulence=True, depth=0.1)
     facts = dataclasses.replace(scene.facts, surface_offset=False)
-    new, _, stats = jax.jit(make_step(facts))(
-        scene.particles, _nbrs(scene), scene.boundary, scene.params
-    )
+    new, _, stats = _jit_step(facts)(scene.particles, _nbrs(scene), scene.boundary, scene.params)
     x, p = np.asarray(scene.particles.x[: facts.n_fluid]), np.asarray(new.p[: facts.n_fluid])
     top = np.isclose(x[:, 1], x[:, 1].max())
     assert np.all(p[top] == 0.0) and np.all(p[~top] > 0.0)
@@ -199,15 +206,8 @@ def test_porous_terms_only_in_a_porous_scene():
     # (``marker_grid``) and Du Plessis' closure takes cube roots: a scene without porous
     # materials traces none of it
     plain = traced(walls=True, free_surface=False)
-    raw = {
-        "scene": {"name": "step", "dim": 2, "dx": D, "dt": 1e-3},
-        "numerics": {"free_surface": False},
-        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.1]}],
-        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.2, 0.16]}],
-        "porous": [
-            {"shape": "box", "min": [0.0, 0.0], "max": [0.2, 0.05], "eps0": 0.4, "d50": 0.01}
-        ],
-    }
+    raw = _frozen_block_raw()  # walls, a porous block under water
+    raw["numerics"]["free_surface"] = False
     scene = build_scene(config.parse_config(raw))
     jaxpr = jax.make_jaxpr(make_step(scene.facts))(
         scene.particles, _nbrs(scene), scene.boundary, scene.params
@@ -217,12 +217,14 @@ def test_porous_terms_only_in_a_porous_scene():
     assert total(plain) < total(porous)
 
 
+@pytest.mark.integration  # the bundled case at its own d through the driver (~30 s)
 def test_the_porous_columns_wetting_front_reaches_the_floor_without_blowing_up():
     """The porous column from its state at step 1900 (t = 0.95 s, ``tests/data``), 11 ms
     before its wetting front reaches the floor. With the boundary particles' Shepard
     pressure in the corrector (not the PPE's Neumann values,
-    ``boundary.neumann_pair_pressure``) the arrival's pressure impulse pulls the front
-    into the floor: 7 m/s at step 1950, CFL 19 at step 1951."""
+    ``boundary.neumann_pair_pressure``, tested alone in tests/test_boundary.py) the
+    arrival's pressure impulse pulls the front into the floor: 7 m/s at step 1950, CFL 19
+    at step 1951."""
     from pathlib import Path
 
     from porisph_jax import cases, simulate
@@ -277,7 +279,7 @@ def test_two_level_preconditioner_changes_the_iterations_not_the_step():
     assert built.facts.coarse_cell == 0  # the scheme's choice for a box this small
     for cell in (0, 3):
         scene = dataclasses.replace(built, facts=dataclasses.replace(built.facts, coarse_cell=cell))
-        new, _, stats = jax.jit(make_step(scene.facts))(
+        new, _, stats = _jit_step(scene.facts)(
             scene.particles, _nbrs(scene), scene.boundary, scene.params
         )
         out[cell] = (np.asarray(new.p), np.asarray(new.x), int(stats.cg_iters))
@@ -309,7 +311,7 @@ def _frozen_pressure(raw: dict, **facts):
     scene = build_scene(config.parse_config(raw))
     facts = {"surface_offset": False, **facts}
     scene = dataclasses.replace(scene, facts=dataclasses.replace(scene.facts, **facts))
-    step = jax.jit(make_step(scene.facts))
+    step = _jit_step(scene.facts)
     nbrs, start = _nbrs(scene), scene.particles
     particles = start
     for _ in range(30):
@@ -431,7 +433,7 @@ def _one_step_velocity(pressure_gradient: str):
     start = scene.particles.set(x=scene.particles.x.at[:nf].add(jnp.asarray(jitter)))
     scene = dataclasses.replace(scene, particles=start)
     nbrs = _nbrs(scene)
-    new, _, _ = jax.jit(make_step(facts))(start, nbrs, scene.boundary, scene.params)
+    new, _, _ = _jit_step(facts)(start, nbrs, scene.boundary, scene.params)
     eps = scene_medium(start.x, scene.boundary, scene.params, facts).eps
     plain = (eps >= 1.0) & ~_mixed_rows(scene, start, nbrs)
     return np.asarray(new.u[:nf]), np.asarray(plain)
@@ -450,10 +452,10 @@ def test_interface_shifted_gradient_is_symmetric_in_open_water_only():
     assert np.max(np.abs(u_mix - u_sym)[~plain]) > 1e-3 * scale
 
 
-def _step_with_relaxation(scene, particles, mode: str):
+def _step_with_relaxation(scene, particles, nbrs, mode: str):
     facts = dataclasses.replace(scene.facts, surface_relaxation=mode)
-    nbrs = _nbrs(dataclasses.replace(scene, particles=particles))
-    new, _, _ = jax.jit(make_step(facts))(particles, nbrs, scene.boundary, scene.params)
+    new, _, stats = _jit_step(facts)(particles, nbrs, scene.boundary, scene.params)
+    assert not bool(stats.overflow)
     return np.asarray(new.u[: facts.n_fluid])
 
 
@@ -462,10 +464,14 @@ def test_compressed_surface_relaxation_pushes_a_closed_up_top_layer_apart_only()
     # above s0. On the lattice at rest every such row's support is cut (its sum is
     # below s0), so the step is the same (to rounding: the two compile differently);
     # with the top layer lowered by 0.3 d onto the one below, the rows next to it are
-    # compressed, and the term pushes them apart
+    # compressed, and the term pushes them apart. Both states share one neighbour
+    # buffer (updated to the moved layer), hence one compiled step per mode
     scene = _scene(walls=True, free_surface=True, turbulence=True, depth=0.1)
     nf = scene.facts.n_fluid
-    off, on = (_step_with_relaxation(scene, scene.particles, m) for m in ("off", "compressed"))
+    nbrs = _nbrs(scene)
+    off, on = (
+        _step_with_relaxation(scene, scene.particles, nbrs, m) for m in ("off", "compressed")
+    )
     np.testing.assert_allclose(on, off, rtol=0.0, atol=1e-15)
 
     x = np.asarray(scene.particles.x).copy()
@@ -473,7 +479,9 @@ def test_compressed_surface_relaxation_pushes_a_closed_up_top_layer_apart_only()
     below = np.isclose(x[:nf, 1], x[:nf, 1].max() - D)
     x[:nf][top, 1] -= 0.3 * D
     closed = dataclasses.replace(scene.particles, x=jnp.asarray(x))
-    off, on = (_step_with_relaxation(scene, closed, m) for m in ("off", "compressed"))
+    nbrs = neighbors.update(nbrs, closed.x, scene.boundary, scene.facts)
+    assert not bool(neighbors.overflowed(nbrs))
+    off, on = (_step_with_relaxation(scene, closed, nbrs, m) for m in ("off", "compressed"))
     opening = [u[top, 1].mean() - u[below, 1].mean() for u in (off, on)]
     assert opening[1] > opening[0] + 1e-3  # [m/s] after one 1 ms step
     assert np.abs(on - off).max() > 1e-3
@@ -520,7 +528,7 @@ def test_the_water_volume_sees_a_compressed_interior():
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(x, scene.boundary, facts)
     )
-    _, _, stats = jax.jit(make_step(facts))(squeezed, nbrs, scene.boundary, scene.params)
+    _, _, stats = _jit_step(facts)(squeezed, nbrs, scene.boundary, scene.params)
     assert float(stats.volume) == pytest.approx(0.95 * nominal, rel=2e-3)
     assert float(stats.density_error) == pytest.approx(1 / 0.95 - 1, rel=0.05)
     assert float(stats.density_error_max) >= float(stats.density_error)
