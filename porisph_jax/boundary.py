@@ -98,13 +98,14 @@ def wall_pressure(p_all, x_all, force_marker, vol_all, mpairs, boundary, rho):
 SUBMERGED_FRACTION = 0.3  # of the submerged sum: the least a marker in the water sees
 
 
-def submerged(vol_all, mpairs, boundary, n_wall: int):
-    """(n_solid,) bool: the boundary particles whose marker lies in the water, its fluid
+def submerged(vol_all, mpairs, boundary, n_wall: int, gravity):
+    """(n_solid,) bool: the boundary particles whose marker lies in the water: its fluid
     kernel sum sum_i V_i W_Ji at least SUBMERGED_FRACTION of what it sees submerged
-    (``Boundary.wet_sum``); thin-wall particles always count (both their faces are
-    wetted where either is). Beside still water a marker half a spacing below the
-    surface sees 0.78 of its submerged sum (0.46 in the corner of a 3-D tank), one half
-    a spacing above it 0.22, the next 0.004 (d = 10 mm in 2-D, 20 mm in 3-D).
+    (``Boundary.wet_sum``), or the fluid it sees lying above it (against ``gravity``:
+    a floor under a thin film stays wet); thin-wall particles always count (both their
+    faces are wetted where either is). Beside still water a marker half a spacing below
+    the surface sees 0.78 of its submerged sum (0.46 in the corner of a 3-D tank), one
+    half a spacing above it 0.22, the next 0.004 (d = 10 mm in 2-D, 20 mm in 3-D).
 
     [beyond the thesis] A wall rising above the water fills the support of the particles
     at the waterline on the air side too: their outward normal tilts away from the wall
@@ -113,8 +114,11 @@ def submerged(vol_all, mpairs, boundary, n_wall: int):
     their marker is dry there is no water to mirror, and the free-surface rows take
     them as air (``step.surface_stage``).
     """
-    fluid_sum = jnp.sum(operators.gather(vol_all, mpairs) * mpairs.w, axis=1)
-    wet = fluid_sum >= SUBMERGED_FRACTION * boundary.wet_sum
+    weight = operators.gather(vol_all, mpairs) * mpairs.w
+    fluid_sum = jnp.sum(weight, axis=1)
+    down = gravity / jnp.maximum(jnp.linalg.norm(gravity), 1e-30)
+    below = jnp.sum(weight * jnp.sum(-mpairs.rij * down, axis=-1), axis=1) > 0.0
+    wet = (fluid_sum >= SUBMERGED_FRACTION * boundary.wet_sum) | ~below
     thin = jnp.arange(fluid_sum.shape[0]) >= n_wall
     return wet | thin
 

@@ -262,7 +262,7 @@ def surface_stage(loc: Local, pred: Predicted, boundary, params, facts) -> Surfa
         return Surface(jnp.zeros((nf,), bool), None, zeros, loc.vol_all)
     vol_all = loc.vol_all
     if facts.surface_dry_walls:  # dry wall particles are air (``boundary.submerged``)
-        wet = bc.submerged(loc.vol_all, loc.mpairs, boundary, facts.n_wall)
+        wet = bc.submerged(loc.vol_all, loc.mpairs, boundary, facts.n_wall, params.gravity)
         vol_all = _concat(loc.vol_f, jnp.where(wet, loc.vol_all[nf:], 0.0), facts)
     geometry = free_surface.surface_geometry(vol_all, loc.pairs)
     surface = free_surface.detect(vol_all, loc.pairs, loc.medium.eps, facts, geometry, boundary)

@@ -120,7 +120,9 @@ def test_the_wall_particles_above_the_water_are_dry_and_those_below_it_wet():
     )
     mpairs = neighbors.marker_pairs(x, scene.boundary, nbrs, facts)
     vol_all = scene.particles.mass / 1000.0  # open water: V = m / rho_w for every particle
-    wet = np.asarray(boundary.submerged(vol_all, mpairs, scene.boundary, facts.n_wall))
+    wet = np.asarray(
+        boundary.submerged(vol_all, mpairs, scene.boundary, facts.n_wall, scene.params.gravity)
+    )
     marker = np.asarray(x[facts.n_fluid :] + scene.boundary.dist[:, None] * scene.boundary.normal)
     side = np.abs(scene.boundary.normal[:, 0]) > 0.5
     below = marker[:, 1] < 0.1 - 0.5 * D
