@@ -649,18 +649,21 @@ def test_warnings_are_kept_not_raised():
 @pytest.mark.parametrize("scheme, warned", [("thesis", True), ("porisph", False)])
 def test_a_short_pore_kernel_warns_under_the_thesis_scheme_only(scheme, warned):
     """eps0 = 0.4 (2D): pore water at 1.58 d, c = 0.77 with the thesis' hk = 1.2 d (a
-    warning); the porisph scheme widens the kernel to 1.4 d (c = 0.97), no warning."""
-    from porisph_jax.scene import build_scene_with_notes
+    warning); the porisph scheme widens the kernel to 1.4 d (c = 0.97), no warning. The
+    notes and the facts of the scene's generation (``build_scene_with_notes`` passes
+    both on)."""
+    from porisph_jax.scene import generate, scene_facts
 
     raw = _with(
         ("porous", [_box((0.0, 0.0), (0.4, 0.1), eps0=0.4, d50=0.01)]),
         ("numerics", {"scheme": scheme}),
     )
-    scene, notes = build_scene_with_notes(parse_config(raw))
+    cfg = parse_config(raw)
+    particles, notes = generate(cfg)
     text = " | ".join(notes.messages)
     expected = "porous[0]: eps0 = 0.4 lays the pore water at 1.58 dx, where the SPH gradient"
     assert (expected in text) == warned, text
-    assert scene.facts.h_over_d == (1.2 if warned else 1.4)
+    assert scene_facts(cfg, particles).h_over_d == (1.2 if warned else 1.4)
     if warned:
         assert "0.77 of its value" in text
 

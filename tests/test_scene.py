@@ -6,7 +6,13 @@ import pytest
 
 from porisph_jax.config import ConfigError, parse_config
 from porisph_jax.geometry import Polygon, Prism, Tank
-from porisph_jax.scene import box_lattice, build_scene, build_scene_with_notes, generate
+from porisph_jax.scene import (
+    box_lattice,
+    build_scene,
+    build_scene_with_notes,
+    generate,
+    scene_facts,
+)
 from porisph_jax.state import Scene
 
 D = 0.01
@@ -62,9 +68,8 @@ def test_a_fluid_box_off_whole_cells_keeps_its_level_and_volume_beside_pores():
     half a cell below 0.025 m."""
     porous = [{"shape": "box", "min": [0.2, 0.0], "max": [0.4, 0.1], "eps0": 0.4, "d50": 0.01}]
     cfg = config([box((0, 0), (0.4, 0.025))], [tank((0, 0), (0.4, 0.2))], porous=porous)
-    scene, notes = build_scene_with_notes(cfg)
-    x, _, _, _ = split(scene)
-    water = np.asarray(scene.particles.mass[: scene.facts.n_fluid]) / cfg.physics.rho
+    ps, notes = generate(cfg)  # the layout build_scene takes (no solver arrays needed)
+    x, water = ps.x[: ps.n_fluid], ps.water[: ps.n_fluid]
     for side, eps in ((x[:, 0] < 0.2, 1.0), (x[:, 0] > 0.2, 0.4)):
         assert water[side].sum() == pytest.approx(eps * 0.2 * 0.025, rel=1e-12)
         np.testing.assert_allclose(np.unique(x[side, 1].round(9)), [0.00625, 0.01875])
@@ -329,16 +334,16 @@ def test_wider_kernel_gets_deeper_walls():
 
     material = {"shape": "box", "min": [0.0, 0.2], "max": [0.2, 0.3], "eps0": 0.2, "d50": 0.01}
     cfg = config([box((0, 0), (0.2, 0.1))], [tank((0, 0), (0.2, 0.3))], porous=[material])
-    scene = build_scene(cfg)
-    assert scene.facts.h == pytest.approx(0.019)
-    xf, xw, _, _ = split(scene)
+    ps, _ = generate(cfg)  # the layout and facts build_scene takes
+    facts = scene_facts(cfg, ps)
+    assert facts.h == pytest.approx(0.019)
+    xf, xw = ps.x[: ps.n_fluid], ps.x[ps.n_fluid :]
     assert xw[:, 0].min() == pytest.approx(-3.5 * D)  # layers at 0.5, 1.5, 2.5, 3.5 d
-    x = np.concatenate([xf, xw])
     corner = np.argmin(np.linalg.norm(xf, axis=1))
-    r = np.linalg.norm(x - xf[corner], axis=1)
-    ksum = np.sum(kernels.w(r, scene.facts.h, 2)) * D**2
+    r = np.linalg.norm(ps.x - xf[corner], axis=1)
+    ksum = np.sum(kernels.w(r, facts.h, 2)) * D**2
     assert ksum == pytest.approx(kernels.lattice_sum(2, 1.9), rel=1e-12)
-    assert scene.facts.lattice_sum == kernels.lattice_sum(2, 1.9)
+    assert facts.lattice_sum == kernels.lattice_sum(2, 1.9)
 
 
 # ---------------------------------------------------------------------- prisms (3D)
