@@ -117,8 +117,8 @@ def submerged(vol_all, mpairs, boundary, n_wall: int, gravity):
     weight = operators.gather(vol_all, mpairs) * mpairs.w
     fluid_sum = jnp.sum(weight, axis=1)
     down = gravity / jnp.maximum(jnp.linalg.norm(gravity), 1e-30)
-    below = jnp.sum(weight * jnp.sum(-mpairs.rij * down, axis=-1), axis=1) > 0.0
-    wet = (fluid_sum >= SUBMERGED_FRACTION * boundary.wet_sum) | ~below
+    above = jnp.sum(weight * jnp.sum(-mpairs.rij * down, axis=-1), axis=1) < 0.0
+    wet = (fluid_sum >= SUBMERGED_FRACTION * boundary.wet_sum) | above
     thin = jnp.arange(fluid_sum.shape[0]) >= n_wall
     return wet | thin
 
