@@ -13,13 +13,13 @@ import pytest
 
 from porisph_jax import config, geometry, porosity
 from porisph_jax.cases.forchheimer_column import coefficients as reference_coefficients
-from porisph_jax.scene import build_scene
+from porisph_jax.scene import build_scene, generate
 from porisph_jax.step import scene_medium
 
 D = 0.01
 
 
-def _scene(porous, *, width=0.2, height=0.3, fluid_top=0.3, walls=True, extra=None):
+def _config(porous, *, width=0.2, height=0.3, fluid_top=0.3, walls=True, extra=None):
     raw = {
         "scene": {"dim": 2, "dx": D, "dt": 5e-4},
         "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [width, fluid_top]}],
@@ -28,7 +28,11 @@ def _scene(porous, *, width=0.2, height=0.3, fluid_top=0.3, walls=True, extra=No
     if walls:
         raw["wall"] = [{"shape": "tank", "min": [0.0, 0.0], "max": [width, height]}]
     raw.update(extra or {})
-    return build_scene(config.parse_config(raw))
+    return config.parse_config(raw)
+
+
+def _scene(porous, **kw):
+    return build_scene(_config(porous, **kw))
 
 
 def _medium(scene):
@@ -131,10 +135,9 @@ def test_fluid_in_a_polygon_material_fills_its_height_in_whole_rows():
         "eps0": 0.5,
         "d50": 0.01,
     }
-    scene = _scene([mound])
-    nf = scene.facts.n_fluid
-    x = np.asarray(scene.particles.x[:nf])
-    mass = np.asarray(scene.particles.mass[:nf])
+    cfg = _config([mound])
+    ps, _ = generate(cfg)  # the layout build_scene takes
+    x, mass = ps.x[: ps.n_fluid], cfg.physics.rho * ps.water[: ps.n_fluid]
     inside = geometry.Polygon(mound["vertices"]).contains(x)
     s = D / np.sqrt(0.5)  # 14.1 mm: 0.13 / s = 9.19 -> 9 rows of 0.13 / 9
     rows = np.unique(np.round(x[inside, 1], 12))

@@ -4,7 +4,7 @@ coarse cells, and the thesis' method for comparison."""
 import numpy as np
 import pytest
 
-from porisph_jax import kernels, scheme
+from porisph_jax import kernels, scene, scheme
 from porisph_jax.config import parse_config
 
 
@@ -45,6 +45,10 @@ def test_3d_starts_at_its_own_width_and_the_thesis_keeps_1_2():
     assert scheme.h_over_d(_cfg(dim=3)) == scheme.H_OVER_D_3D == 1.3
     assert scheme.h_over_d(_cfg(dim=3, name="thesis")) == 1.2
     assert scheme.h_over_d(_cfg(eps0=(0.2,), name="thesis")) == 1.2
+    # the facts of a 3D scene take it (the width its still tank is run at,
+    # tests/test_step.py, integration tier)
+    cfg = _cfg(dim=3)
+    assert scene.scene_facts(cfg, scene.generate(cfg)[0]).h_over_d == scheme.H_OVER_D_3D
 
 
 def test_coarse_cells_follow_the_scene_size():

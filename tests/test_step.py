@@ -411,18 +411,12 @@ def test_rows_that_come_to_mix_keep_the_density_term_aimed_at_their_lattice():
 
 
 def _one_step_velocity(pressure_gradient: str):
-    """One step of water over a porous layer (eps0 = 0.5, P = 0 on the top row) from a
-    jittered state, with the given pressure gradient: (u_new, plain) with plain the rows
-    in open water whose support holds one lattice (``mixed_lattice``)."""
-    raw = {
-        "scene": {"name": "gradients", "dim": 2, "dx": D, "dt": 1e-3},
-        "wall": [{"shape": "tank", "min": [0.0, 0.0], "max": [0.3, 0.4]}],
-        "porous": [
-            {"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.2], "eps0": 0.5, "d50": 0.01}
-        ],  # thick enough for rows inside the pore lattice alone, away from the walls
-        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.3, 0.3]}],
-    }
-    scene = build_scene(config.parse_config(raw))
+    """One step of the frozen block (``_frozen_block_raw``: a porous block under and
+    beside open water, P = 0 on the top row) from a jittered state, with the given
+    pressure gradient: (u_new, plain) with plain the rows in open water whose support
+    holds one lattice (``mixed_lattice``). The neighbour list is the fill's, updated to
+    the jittered positions: the steps are those ``_frozen_pressure`` compiles."""
+    scene = build_scene(config.parse_config(_frozen_block_raw()))
     facts = dataclasses.replace(
         scene.facts, pressure_gradient=pressure_gradient, surface_offset=False
     )
@@ -431,8 +425,8 @@ def _one_step_velocity(pressure_gradient: str):
     # every form of the gradient is the same
     jitter = np.random.default_rng(0).uniform(-0.05 * D, 0.05 * D, (nf, 2))
     start = scene.particles.set(x=scene.particles.x.at[:nf].add(jnp.asarray(jitter)))
-    scene = dataclasses.replace(scene, particles=start)
-    nbrs = _nbrs(scene)
+    nbrs = neighbors.update(_nbrs(scene), start.x, scene.boundary, facts)
+    assert not bool(neighbors.overflowed(nbrs))
     new, _, _ = _jit_step(facts)(start, nbrs, scene.boundary, scene.params)
     eps = scene_medium(start.x, scene.boundary, scene.params, facts).eps
     plain = (eps >= 1.0) & ~_mixed_rows(scene, start, nbrs)
@@ -487,6 +481,7 @@ def test_compressed_surface_relaxation_pushes_a_closed_up_top_layer_apart_only()
     assert np.abs(on - off).max() > 1e-3
 
 
+@pytest.mark.integration  # 300 steps of a 3D tank through the driver
 def test_a_still_3d_tank_stays_still_with_the_3d_default_kernel_width():
     """A 0.12 x 0.12 x 0.2 m tank of still water at d = 20 mm (360 particles), 0.3 s.
 
