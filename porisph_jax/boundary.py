@@ -208,19 +208,26 @@ def hold_at_walls(x_new, u_new, pairs, x_all, boundary, facts):
     particle whose new position lies behind it, s = (x - X_J) . n_j < 0, is put back on
     the surface, x <- x - s n_j, and the part of its velocity into the wall is removed
     (tangential motion kept). At rest and in ordinary flow no particle comes near (the
-    first fluid layer stays ~d from the surface), so nothing changes there. The nearest
-    marker, not the nearest wall particle: at a convex corner whose face is off the wall
-    lattice (the caisson's harbour face, x = 0.185 m, with its last wall column at
-    0.175 m at d = 10 mm) the nearest particle can be the other face's, whose plane runs
-    on beyond the corner, and a particle beside the face was moved 1 cm down onto the
-    base's plane (a pressure pulse of 1.3 kPa at the corner).
+    first fluid layer stays ~d from the surface), so nothing changes there.
+
+    A marker stands for its face element only, the patch of side d around X_J: only
+    markers whose element holds the particle's foot on the plane (tangential offset
+    |t| <= d sqrt(D - 1) / 2) count, the nearest of them decides. A face's plane runs on
+    beyond a convex corner: at the caisson's harbour corner, whose face (x = 0.185 m) is
+    off the wall lattice (last column 0.17 m at d = 20 mm), the base's corner marker is
+    the nearest one of water leaving the gap under the caisson, and that water was put
+    on the base's plane past the corner, a ledge along which it slid into the harbour.
     """
     n_fluid, n_wall = facts.n_fluid, facts.n_wall
     is_wall = pairs.valid & (pairs.j >= n_fluid) & (pairs.j < n_fluid + n_wall)
     b_all = jnp.clip(pairs.j - n_fluid, 0, n_wall - 1)
     wall_markers = neighbors.markers(x_all, boundary, facts)
-    r2 = jnp.sum((x_new[:, None, :] - wall_markers[b_all]) ** 2, axis=-1)
-    r = jnp.where(is_wall, r2, jnp.inf)
+    offset = x_new[:, None, :] - wall_markers[b_all]
+    r2 = jnp.sum(offset**2, axis=-1)
+    s_all = jnp.sum(offset * boundary.normal[b_all], axis=-1)
+    patch = 0.25 * (facts.dim - 1) * facts.dx**2 * (1.0 + 1e-6)  # (d sqrt(D - 1) / 2)^2
+    on_element = r2 - s_all**2 <= patch
+    r = jnp.where(is_wall & on_element, r2, jnp.inf)
     k = jnp.argmin(r, axis=1)
     has = jnp.isfinite(jnp.min(r, axis=1))
     b = jnp.take_along_axis(b_all, k[:, None], axis=1)[:, 0]

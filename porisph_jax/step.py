@@ -16,6 +16,7 @@ thin-wall visibility (METHOD.md §8) without thin walls.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -144,6 +145,13 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(particles.x, boundary, facts)
     )
+    return _fill_kernel_sum(particles, nbrs, boundary, params, facts)
+
+
+@functools.partial(jax.jit, static_argnames="facts")
+def _fill_kernel_sum(particles, nbrs, boundary, params, facts):
+    """``initial_kernel_sum`` on an allocated neighbour list, compiled as one program (the
+    scene is built once: op by op, its hundred small programs compile one by one)."""
     pairs = neighbors.fluid_pairs(particles.x, nbrs, facts, boundary)
     eps = scene_medium(particles.x, boundary, params, facts).eps
     vol_f, vol_all = volumes(particles.mass, eps, params.rho, facts)

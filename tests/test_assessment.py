@@ -95,6 +95,7 @@ def _linear_head_run(cfg, slope, tmp_path, monkeypatch):
     return assessment.assess(cfg, scene, recorder, tmp_path)
 
 
+@pytest.mark.integration
 def test_a_scene_uniform_across_y_assesses_as_its_2d_section(tmp_path, monkeypatch):
     """Case 1 at d = 40 mm, 2D and across a 0.2 m channel, under one linear head
     uniform across y: the same steady answer; on every 3D marker (ten layers of the 2D

@@ -83,6 +83,40 @@ def test_a_particle_beside_a_convex_corner_off_the_wall_lattice_is_not_moved():
     np.testing.assert_allclose(xo[into], [0.185, 0.2], atol=1e-12)
 
 
+def test_a_particle_past_a_convex_corner_below_the_base_plane_is_not_moved():
+    """The caisson's harbour corner at d = 20 mm: the face (x = 0.185 m) lies 0.75 d
+    beyond the last wall column (0.17 m), so the base's corner marker (0.17, 0.15) is the
+    nearest one of a particle that leaves the gap under the base just past the corner.
+    It is behind the base's plane but beyond the base: it must stay (it was put on the
+    plane, a ledge on which the outflow slid along z = 0.15 into the harbour)."""
+    d = 0.02
+    raw = {
+        "scene": {"name": "corner", "dim": 2, "dx": d, "t_end": 0.1, "dt": 1e-3},
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.24]}],
+        "wall": [
+            {"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.3]},
+            {"shape": "box", "min": [0.1, 0.15], "max": [0.185, 0.3]},
+        ],
+    }
+    scene = build_scene(config.parse_config(raw))
+    facts, nf = scene.facts, scene.facts.n_fluid
+    x, pairs = scene.particles.x, _fluid_pairs(scene)
+    x_f = np.asarray(x[:nf])
+    past = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.15], axis=1)))
+    under = int(np.argmin(np.linalg.norm(x_f - [0.13, 0.13], axis=1)))
+    x_new = x_f.copy()
+    x_new[past] = [0.196, 0.1505]  # 11 mm past the face, 0.5 mm above the base's plane
+    x_new[under] = [0.13, 0.152]  # 2 mm into the base
+    xo, _, held = boundary.hold_at_walls(
+        jnp.asarray(x_new), jnp.zeros_like(x[:nf]), pairs, x, scene.boundary, facts
+    )
+    xo, held = np.asarray(xo), np.asarray(held)
+    assert not held[past]
+    np.testing.assert_array_equal(xo[past], x_new[past])
+    assert held[under]
+    np.testing.assert_allclose(xo[under], [0.13, 0.15], atol=1e-12)
+
+
 def test_the_gradient_sees_the_neumann_wall_pressure_of_the_ppe():
     """A boundary neighbour of row i takes P_i + rho f . (x_j - x_i) (§5), not its
     Shepard value: under fluid at 10 kPa it is ~10 kPa whatever its marker sees."""

@@ -17,6 +17,7 @@ DRAINAGE = Path(__file__).resolve().parents[1] / "examples" / "calibration" / "d
 KEYS = ("porous[0].alpha_factor", "porous[0].beta_factor", "porous[0].d50", "numerics.alpha_r")
 
 
+@pytest.mark.integration
 def test_vmap_batch_equals_sequential_runs():
     """Drainage (walls, free surface, porous markers, neighbour rebuilds), 3 variants of
     alpha, beta, D50 and alpha_r: one vmap batch against three runs of one compiled
