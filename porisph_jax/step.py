@@ -126,7 +126,8 @@ def mixed_lattice(vol_rows, vol_all, pairs):
 
 def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params, facts):
     """(n_fluid,) ``Boundary.relax_target``: sum_j V_j W_ij of the fluid rows whose
-    support mixes lattices in the initial fill (§3, §5), 0 in the others.
+    support mixes lattices in the initial fill (§3, §5), 0 in the others; at least the
+    own lattice's s0 in the rows whose support the free surface cuts.
 
     [beyond the thesis] Where lattices meet, the lattice's s0 is not the kernel sum even
     with every particle in place, so the consistent PPE (``ppe.consistent_source``)
@@ -140,7 +141,12 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
     sheet pile) has no fill target: it keeps the term aimed at its own lattice's s0
     (``relaxation``). Dropped there, nothing holds those rows' particles apart but the
     weak repulsion, and the pore water beside the walls of the porous column compresses
-    by 1-2 % (its level 4 mm low at d = 10 mm).
+    by 1-2 % (its level 4 mm low at d = 10 mm). A support the surface cuts is short of
+    its sum for want of neighbours, not by expansion: a particle that carried that sum
+    into the interior (the caisson's harbour water over the crest, driven down the slope)
+    was held compressed, its kernel sum 40 % over the target, and its pressure pulsed at
+    the caisson's face. At the surface the term acts only on a row above its target
+    (``ppe.relaxed_rows``), so a target raised to s0 leaves the fill at rest.
     """
     nbrs = neighbors.neighbor_fn(facts).allocate(
         neighbors.union_positions(particles.x, boundary, facts)
@@ -152,11 +158,14 @@ def initial_kernel_sum(particles: Particles, boundary: Boundary, params: Params,
 def _fill_kernel_sum(particles, nbrs, boundary, params, facts):
     """``initial_kernel_sum`` on an allocated neighbour list, compiled as one program (the
     scene is built once: op by op, its hundred small programs compile one by one)."""
-    pairs = neighbors.fluid_pairs(particles.x, nbrs, facts, boundary)
-    eps = scene_medium(particles.x, boundary, params, facts).eps
-    vol_f, vol_all = volumes(particles.mass, eps, params.rho, facts)
-    ksum = operators.kernel_sum(vol_f, vol_all, pairs, facts)
-    return jnp.where(mixed_lattice(vol_f, vol_all, pairs), ksum, 0.0)
+    loc = local(particles, nbrs, boundary, params, facts, None)
+    ksum = operators.kernel_sum(loc.vol_f, loc.vol_all, loc.pairs, facts)
+    target = ksum
+    if facts.free_surface:  # a support the surface cuts: at least the lattice's s0
+        surface = surface_rows(loc, boundary, params, facts)[0]
+        cut = surface | near_surface_rows(surface, loc.pairs, facts)
+        target = jnp.where(cut, jnp.maximum(ksum, lattice_references(loc.vol_f, facts)[0]), ksum)
+    return jnp.where(mixed_lattice(loc.vol_f, loc.vol_all, loc.pairs), target, 0.0)
 
 
 def surface_moment(lmat, moment):
@@ -268,18 +277,32 @@ def surface_stage(loc: Local, pred: Predicted, boundary, params, facts) -> Surfa
     zeros = jnp.zeros((nf,), loc.x.dtype)
     if not facts.free_surface:
         return Surface(jnp.zeros((nf,), bool), None, zeros, loc.vol_all)
-    vol_all = loc.vol_all
-    if facts.surface_dry_walls:  # dry wall particles are air (``boundary.submerged``)
-        wet = bc.submerged(loc.vol_all, loc.mpairs, boundary, facts.n_wall, params.gravity)
-        vol_all = _concat(loc.vol_f, jnp.where(wet, loc.vol_all[nf:], 0.0), facts)
-    geometry = free_surface.surface_geometry(vol_all, loc.pairs)
-    surface = free_surface.detect(vol_all, loc.pairs, loc.medium.eps, facts, geometry, boundary)
+    surface, geometry, vol_all = surface_rows(loc, boundary, params, facts)
     if not facts.surface_offset:
         return Surface(surface, geometry, zeros, vol_all)
     value = free_surface.dirichlet_value(
         pred.force, geometry.normal, loc.vol_f, params.rho, facts.dim
     )
     return Surface(surface, geometry, jnp.where(surface, value, 0.0), vol_all)
+
+
+def surface_rows(loc: Local, boundary, params, facts):
+    """§7 in a scene with a free surface: (surface (n_fluid,) bool, the surface geometry,
+    the volumes it sees: the dry wall particles' zeroed, ``boundary.submerged``)."""
+    nf = facts.n_fluid
+    vol_all = loc.vol_all
+    if facts.surface_dry_walls:  # dry wall particles are air (``boundary.submerged``)
+        wet = bc.submerged(loc.vol_all, loc.mpairs, boundary, facts.n_wall, params.gravity)
+        vol_all = _concat(loc.vol_f, jnp.where(wet, loc.vol_all[nf:], 0.0), facts)
+    geometry = free_surface.surface_geometry(vol_all, loc.pairs)
+    surface = free_surface.detect(vol_all, loc.pairs, loc.medium.eps, facts, geometry, boundary)
+    return surface, geometry, vol_all
+
+
+def near_surface_rows(surface, pairs, facts):
+    """(R,) bool rows with a free-surface particle in their support."""
+    surf_all = _concat(surface, jnp.zeros((facts.n_solid,), bool), facts)
+    return jnp.any(pairs.valid & operators.gather(surf_all, pairs), axis=1)
 
 
 class Relaxation(NamedTuple):
@@ -300,8 +323,7 @@ def relaxation(loc: Local, surf: Surface, boundary, facts) -> Relaxation:
     ksum = operators.kernel_sum(loc.vol_f, loc.vol_all, pairs, facts)
     interior = ~surf.surface
     if facts.free_surface:
-        surf_all = _concat(surf.surface, jnp.zeros((facts.n_solid,), bool), facts)
-        near_surface = jnp.any(pairs.valid & operators.gather(surf_all, pairs), axis=1)
+        near_surface = near_surface_rows(surf.surface, pairs, facts)
         relax = ppe.relaxed_rows(interior, near_surface, ksum, ksum_ref, facts.surface_relaxation)
         deep = interior & ~near_surface
     else:

@@ -410,6 +410,31 @@ def test_rows_that_come_to_mix_keep_the_density_term_aimed_at_their_lattice():
     assert np.max(np.abs(target[mixed] / np.asarray(s0)[mixed] - 1.0)) > 1e-3
 
 
+def test_a_fill_target_whose_support_the_surface_cuts_is_at_least_the_lattices_s0():
+    """A porous block up to the water level: the rows at the surface where the lattices
+    meet are short of their sum for want of neighbours. Their fill target is at least
+    their lattice's s0 (a particle carrying the short sum into the interior would be held
+    compressed), and on the fill the term still acts on none of them (at rest)."""
+    raw = _frozen_block_raw(alpha_r=0.01)
+    raw["porous"][0]["max"] = [0.4, 0.3]
+    scene = build_scene(config.parse_config(raw))
+    facts, particles = scene.facts, scene.particles
+    nbrs = _nbrs(scene)
+    loc = step_mod.local(particles, nbrs, scene.boundary, scene.params, facts, None)
+    pred = step_mod.predictor(particles, loc, scene.boundary, scene.params, facts)
+    surf = step_mod.surface_stage(loc, pred, scene.boundary, scene.params, facts)
+    rel = step_mod.relaxation(loc, surf, scene.boundary, facts)
+    s0 = np.asarray(step_mod.lattice_references(loc.vol_f, facts)[0])
+    ksum, target = np.asarray(rel.ksum), np.asarray(scene.boundary.relax_target)
+    cut = np.asarray(surf.surface | step_mod.near_surface_rows(surf.surface, loc.pairs, facts))
+    mixed = np.asarray(rel.mixed)
+    raised = mixed & cut & (ksum < s0)
+    assert raised.sum() >= 2
+    np.testing.assert_allclose(target[mixed & cut], np.maximum(ksum, s0)[mixed & cut], rtol=1e-12)
+    np.testing.assert_allclose(target[mixed & ~cut], ksum[mixed & ~cut], rtol=1e-12)
+    assert not np.asarray(rel.relax)[raised].any()
+
+
 def _one_step_velocity(pressure_gradient: str):
     """One step of the frozen block (``_frozen_block_raw``: a porous block under and
     beside open water, P = 0 on the top row) from a jittered state, with the given
