@@ -16,6 +16,7 @@ thin-wall visibility (METHOD.md §8) without thin walls.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -267,7 +268,6 @@ class Surface(NamedTuple):
     surface: Array  # (n_fluid,) bool free-surface rows (Dirichlet)
     geometry: free_surface.SurfaceGeometry | None
     p_surface: Array  # (n_fluid,) their Dirichlet value
-    vol_all: Array  # (N,) the volumes the geometry and the pressure gradient see
 
 
 def surface_stage(loc: Local, pred: Predicted, boundary, params, facts) -> Surface:
@@ -276,19 +276,19 @@ def surface_stage(loc: Local, pred: Predicted, boundary, params, facts) -> Surfa
     nf = facts.n_fluid
     zeros = jnp.zeros((nf,), loc.x.dtype)
     if not facts.free_surface:
-        return Surface(jnp.zeros((nf,), bool), None, zeros, loc.vol_all)
-    surface, geometry, vol_all = surface_rows(loc, boundary, params, facts)
+        return Surface(jnp.zeros((nf,), bool), None, zeros)
+    surface, geometry = surface_rows(loc, boundary, params, facts)
     if not facts.surface_offset:
-        return Surface(surface, geometry, zeros, vol_all)
+        return Surface(surface, geometry, zeros)
     value = free_surface.dirichlet_value(
         pred.force, geometry.normal, loc.vol_f, params.rho, facts.dim
     )
-    return Surface(surface, geometry, jnp.where(surface, value, 0.0), vol_all)
+    return Surface(surface, geometry, jnp.where(surface, value, 0.0))
 
 
 def surface_rows(loc: Local, boundary, params, facts):
-    """§7 in a scene with a free surface: (surface (n_fluid,) bool, the surface geometry,
-    the volumes it sees: the dry wall particles' zeroed, ``boundary.submerged``)."""
+    """§7 in a scene with a free surface: (surface (n_fluid,) bool, the surface geometry),
+    both of the volumes with the dry wall particles' zeroed (``boundary.submerged``)."""
     nf = facts.n_fluid
     vol_all = loc.vol_all
     if facts.surface_dry_walls:  # dry wall particles are air (``boundary.submerged``)
@@ -296,7 +296,7 @@ def surface_rows(loc: Local, boundary, params, facts):
         vol_all = _concat(loc.vol_f, jnp.where(wet, loc.vol_all[nf:], 0.0), facts)
     geometry = free_surface.surface_geometry(vol_all, loc.pairs)
     surface = free_surface.detect(vol_all, loc.pairs, loc.medium.eps, facts, geometry, boundary)
-    return surface, geometry, vol_all
+    return surface, geometry
 
 
 def near_surface_rows(surface, pairs, facts):
@@ -457,19 +457,31 @@ def pressure_gradient(p_new, p_all, p_pairs, loc: Local, surf: Surface, rel: Rel
     repulsive with a spurious part that scales with the pressure change across one
     support instead. Free-surface rows take the mirrored gradient of §7 (with the
     surface offset, of the difference form divided by :func:`surface_moment` in the
-    pores). The volumes are the surface stage's (dry wall particles are air, with
-    ``facts.surface_dry_walls``).
+    pores). Every row's gradient sees every wall particle, dry or wet; only the
+    surface rows' normal is the surface stage's, which counts dry wall particles as
+    air (``facts.surface_dry_walls``), and their divisor n.L.n is of the L that their
+    difference sum G sees.
+
+    [beyond the thesis] For a linear pressure G = L^T grad P, so (G . n) / (n.L.n) is
+    exact wherever grad P lies along n, whatever the support holds: with L and G of the
+    same volumes a waterline particle at a wall that rises above the water (the wall
+    filling its support on the air side) feels the hydrostatic gradient exactly. With
+    the dry wall particles dropped from G and L as well, water that ran along a wall
+    while it was dry (the porous column's fall into its material) came to rest pressed
+    against it, its head 13 mm low; with them in the normal as well, the waterline
+    particle's normal tilted 16 degrees off the wall and the gradient pushed it off.
     """
-    pairs, vol_all = loc.pairs, surf.vol_all
+    pairs, vol_all = loc.pairs, loc.vol_all
     grad_sym = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
     renormalise = facts.porous and facts.pressure_gradient == "interface_shifted"
     grad_p = grad_sym
+    lmat = None
+    if facts.free_surface and not facts.surface_dry_walls:
+        lmat = surf.geometry.lmat  # the free-surface test's L (same volumes and pairs)
+    if lmat is None and (renormalise or facts.free_surface):
+        lmat = operators.correction_matrix(vol_all, pairs)
     if renormalise:
         plain = (loc.medium.eps >= 1.0) & ~rel.mixed  # open water on one lattice
-        if facts.free_surface:  # the free-surface test's L (same volumes and pairs)
-            lmat = surf.geometry.lmat
-        else:
-            lmat = operators.correction_matrix(vol_all, pairs)
         shifted = operators.gradient_shifted(p_new, p_all, vol_all, pairs, p_pairs)
         grad_p = renormalised_pressure_gradient(shifted, lmat, rel.moment, ~surf.surface)
         grad_p = jnp.where(plain[:, None], grad_sym, grad_p)
@@ -481,8 +493,9 @@ def pressure_gradient(p_new, p_all, p_pairs, loc: Local, surf: Surface, rel: Rel
         if renormalise:  # open water: unscaled, as without porous media
             scale = jnp.where(plain, 1.0, surface_moment(lmat, rel.moment))
             grad_s = grad_s / scale[:, None]
+    geometry = dataclasses.replace(surf.geometry, lmat=lmat)
     return jnp.where(
-        surf.surface[:, None], free_surface.mirrored_gradient(grad_s, surf.geometry), grad_p
+        surf.surface[:, None], free_surface.mirrored_gradient(grad_s, geometry), grad_p
     )
 
 
