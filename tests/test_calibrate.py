@@ -93,6 +93,7 @@ def test_terminal_velocity_gradient_column(column, column_velocity):
     assert np.max(np.abs(fwd - analytic) / np.abs(analytic)) < 5e-3
 
 
+@pytest.mark.integration
 def test_forward_equals_reverse_column(column_velocity):
     """jax.jacfwd and jax.grad (checkpoint per chunk) of the column's velocity."""
     u_end, fj = column_velocity

@@ -277,6 +277,7 @@ def test_porosity_deep_inside_is_eps0_at_the_scenes_kernel_width(eps0):
     np.testing.assert_allclose(eps[inner], eps0, atol=3e-4 * (1.0 - eps0))  # the ripple
 
 
+@pytest.mark.integration
 def test_a_porous_prism_in_3d_fills_its_volume_and_reads_eps0_inside():
     """A trapezoidal mound (x, z) extruded across a 3D channel (d = 0.02 m), its 1 : 2
     slopes cutting the marker lattice (d / 2) in whole cells: 400 markers per y row, ten

@@ -89,6 +89,7 @@ def test_observers_see_the_initial_state_and_every_chunk(default_run):
     assert seen == [(0, None), (10, 10), (20, 10), (30, 10)]
 
 
+@pytest.mark.integration
 def test_tight_capacity_reallocates_and_finishes(scene, default_run):
     # capacity exactly the initial maximum: the first moved lattice overflows it; the
     # chunk is redone with a bigger buffer and the run still ends where it should

@@ -265,6 +265,7 @@ def test_renormalised_pressure_gradient_rows():
     assert np.allclose(np.asarray(both[..., 1]), 2 * got)
 
 
+@pytest.mark.integration
 def test_two_level_preconditioner_changes_the_iterations_not_the_step():
     # the coarse cells (ppe.with_coarse) solve the same PPE: same step to the CG
     # tolerance, in fewer iterations (a deeper tank than ``_scene``'s, 0.2 m x 0.3 m)

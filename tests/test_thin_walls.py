@@ -246,6 +246,7 @@ def test_hold_keeps_float32_particles_off_the_plane():
 # --------------------------------------------------------------------------- porosity
 
 
+@pytest.mark.integration
 def test_porosity_unchanged_by_a_thin_wall():
     porous = [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.1], "eps0": 0.4, "d50": 0.01}]
     with_wall = _tank_scene(0.15, porous=porous)

@@ -103,6 +103,7 @@ def test_bundled_configs_pass_the_dt_check(path):
     assert cfg.scene.dt <= bound
 
 
+@pytest.mark.integration
 def test_adaptive_run_reacts_to_the_speed():
     """A collapsing column: dt starts at the a priori bound, then each chunk's dt is
     ``adapted_dt`` of the previous chunk's measured speed; the run ends at t_end."""

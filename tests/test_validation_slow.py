@@ -11,7 +11,7 @@ from porisph_jax import cases
 KNOWN_FAILURES = {  # measured on the scheme (benchmarks/results/<case>_dx0.01.json)
     # a still tank's water in front of the block circulates at up to 0.12 m/s by 1 s, its
     # heads 7-12 mm low along the floor (the cause is open)
-    "porous_block_at_rest": "head_max_error 11.5 mm > 10 mm (mean 2.4 mm passes)",
+    "porous_block_at_rest": "head_max_error 11.4 mm > 10 mm (mean 2.4 mm passes)",
     # the 3-D tank's surface sinks 1.3 mm in 1 s (pressure RMS 0.21 % passes)
     "hydrostatic_3d": "surface_drift 1.30 mm > 1 mm",
 }
