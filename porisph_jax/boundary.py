@@ -231,8 +231,8 @@ def hold_at_walls(x_new, u_new, pairs, x_all, boundary, facts):
     k = jnp.argmin(r, axis=1)
     has = jnp.isfinite(jnp.min(r, axis=1))
     b = jnp.take_along_axis(b_all, k[:, None], axis=1)[:, 0]
-    marker, normal = wall_markers[b], boundary.normal[b]
-    s = jnp.sum((x_new - marker) * normal, axis=-1)
+    normal = boundary.normal[b]
+    s = jnp.take_along_axis(s_all, k[:, None], axis=1)[:, 0]
     held = has & (s < 0.0)
     x_out = jnp.where(held[:, None], x_new - s[:, None] * normal, x_new)
     un = jnp.sum(u_new * normal, axis=-1)

@@ -475,10 +475,9 @@ def pressure_gradient(p_new, p_all, p_pairs, loc: Local, surf: Surface, rel: Rel
     grad_sym = operators.gradient_symmetric(p_new, p_all, vol_all, pairs, p_pairs)
     renormalise = facts.porous and facts.pressure_gradient == "interface_shifted"
     grad_p = grad_sym
-    lmat = None
     if facts.free_surface and not facts.surface_dry_walls:
         lmat = surf.geometry.lmat  # the free-surface test's L (same volumes and pairs)
-    if lmat is None and (renormalise or facts.free_surface):
+    elif renormalise or facts.free_surface:
         lmat = operators.correction_matrix(vol_all, pairs)
     if renormalise:
         plain = (loc.medium.eps >= 1.0) & ~rel.mixed  # open water on one lattice

@@ -49,16 +49,14 @@ def test_a_particle_moved_behind_the_floor_is_put_back_on_it_and_stops_sinking()
     np.testing.assert_array_equal(uo[others], u_new[others])
 
 
-def test_a_particle_beside_a_convex_corner_off_the_wall_lattice_is_not_moved():
-    """The caisson's case: a box whose face (x = 0.185 m) is off the wall lattice of
-    d = 10 mm (its last wall column at 0.175 m). A particle just beside the face, above
-    the base's level, has the base's corner particle as its nearest wall particle; it is
-    in front of the face's surface and must stay where it is (it was moved 1 cm down
-    onto the base's plane). One that went 2 mm into the face is put back on it."""
-    d = 0.01
+def _corner_hold(d: float, fluid_top: float, moves: dict):
+    """A tank with a box hanging from its lid (base z = 0.15 m, harbour-like face
+    x = 0.185 m) at spacing ``d``; ``moves`` {name: ((x0, z0), (x, z))} moves the fluid
+    particle nearest (x0, z0) to (x, z). ``hold_at_walls`` on the moves: {name: (x_out,
+    held)} of each moved particle."""
     raw = {
         "scene": {"name": "corner", "dim": 2, "dx": d, "t_end": 0.1, "dt": 1e-3},
-        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.25]}],
+        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, fluid_top]}],
         "wall": [
             {"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.3]},
             {"shape": "box", "min": [0.1, 0.15], "max": [0.185, 0.3]},
@@ -68,19 +66,38 @@ def test_a_particle_beside_a_convex_corner_off_the_wall_lattice_is_not_moved():
     facts, nf = scene.facts, scene.facts.n_fluid
     x, pairs = scene.particles.x, _fluid_pairs(scene)
     x_f = np.asarray(x[:nf])
-    beside = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.155], axis=1)))
-    into = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.2], axis=1)))
     x_new = x_f.copy()
-    x_new[beside] = [0.1889, 0.159]  # 3.9 mm beside the face, 9 mm above the base
-    x_new[into] = [0.183, 0.2]  # 2 mm into the face
+    index = {}
+    for name, (near, to) in moves.items():
+        index[name] = int(np.argmin(np.linalg.norm(x_f - near, axis=1)))
+        x_new[index[name]] = to
     xo, _, held = boundary.hold_at_walls(
         jnp.asarray(x_new), jnp.zeros_like(x[:nf]), pairs, x, scene.boundary, facts
     )
     xo, held = np.asarray(xo), np.asarray(held)
-    assert not held[beside]
-    np.testing.assert_array_equal(xo[beside], x_new[beside])
-    assert held[into]
-    np.testing.assert_allclose(xo[into], [0.185, 0.2], atol=1e-12)
+    return {name: (xo[i], bool(held[i])) for name, i in index.items()}
+
+
+def test_a_particle_beside_a_convex_corner_off_the_wall_lattice_is_not_moved():
+    """The caisson's case: a box whose face (x = 0.185 m) is off the wall lattice of
+    d = 10 mm (its last wall column at 0.175 m). A particle just beside the face, above
+    the base's level, has the base's corner particle as its nearest wall particle; it is
+    in front of the face's surface and must stay where it is (it was moved 1 cm down
+    onto the base's plane). One that went 2 mm into the face is put back on it."""
+    out = _corner_hold(
+        0.01,
+        0.25,
+        {
+            # 3.9 mm beside the face, 9 mm above the base
+            "beside": ((0.19, 0.155), (0.1889, 0.159)),
+            "into": ((0.19, 0.2), (0.183, 0.2)),  # 2 mm into the face
+        },
+    )
+    (x_beside, held_beside), (x_into, held_into) = out["beside"], out["into"]
+    assert not held_beside
+    np.testing.assert_array_equal(x_beside, [0.1889, 0.159])
+    assert held_into
+    np.testing.assert_allclose(x_into, [0.185, 0.2], atol=1e-12)
 
 
 def test_a_particle_past_a_convex_corner_below_the_base_plane_is_not_moved():
@@ -89,32 +106,20 @@ def test_a_particle_past_a_convex_corner_below_the_base_plane_is_not_moved():
     nearest one of a particle that leaves the gap under the base just past the corner.
     It is behind the base's plane but beyond the base: it must stay (it was put on the
     plane, a ledge on which the outflow slid along z = 0.15 into the harbour)."""
-    d = 0.02
-    raw = {
-        "scene": {"name": "corner", "dim": 2, "dx": d, "t_end": 0.1, "dt": 1e-3},
-        "fluid": [{"shape": "box", "min": [0.0, 0.0], "max": [0.4, 0.24]}],
-        "wall": [
-            {"shape": "tank", "min": [0.0, 0.0], "max": [0.4, 0.3]},
-            {"shape": "box", "min": [0.1, 0.15], "max": [0.185, 0.3]},
-        ],
-    }
-    scene = build_scene(config.parse_config(raw))
-    facts, nf = scene.facts, scene.facts.n_fluid
-    x, pairs = scene.particles.x, _fluid_pairs(scene)
-    x_f = np.asarray(x[:nf])
-    past = int(np.argmin(np.linalg.norm(x_f - [0.19, 0.15], axis=1)))
-    under = int(np.argmin(np.linalg.norm(x_f - [0.13, 0.13], axis=1)))
-    x_new = x_f.copy()
-    x_new[past] = [0.196, 0.1505]  # 11 mm past the face, 0.5 mm above the base's plane
-    x_new[under] = [0.13, 0.152]  # 2 mm into the base
-    xo, _, held = boundary.hold_at_walls(
-        jnp.asarray(x_new), jnp.zeros_like(x[:nf]), pairs, x, scene.boundary, facts
+    out = _corner_hold(
+        0.02,
+        0.24,
+        {
+            # 11 mm past the face, 0.5 mm above the base's plane
+            "past": ((0.19, 0.15), (0.196, 0.1505)),
+            "under": ((0.13, 0.13), (0.13, 0.152)),  # 2 mm into the base
+        },
     )
-    xo, held = np.asarray(xo), np.asarray(held)
-    assert not held[past]
-    np.testing.assert_array_equal(xo[past], x_new[past])
-    assert held[under]
-    np.testing.assert_allclose(xo[under], [0.13, 0.15], atol=1e-12)
+    (x_past, held_past), (x_under, held_under) = out["past"], out["under"]
+    assert not held_past
+    np.testing.assert_array_equal(x_past, [0.196, 0.1505])
+    assert held_under
+    np.testing.assert_allclose(x_under, [0.13, 0.15], atol=1e-12)
 
 
 def test_the_gradient_sees_the_neumann_wall_pressure_of_the_ppe():

@@ -380,6 +380,13 @@ def test_the_fills_mixed_rows_keep_the_density_term_and_push_a_sunk_particle_bac
     assert up[0.0] > 0.0 and up[0.01] > 1.3 * up[0.0]  # after one step of 1 ms
 
 
+def _surface(scene, particles, nbrs, boundary, facts):
+    """(loc, surf): the step's local and free-surface stages on this state."""
+    loc = step_mod.local(particles, nbrs, boundary, scene.params, facts, None)
+    pred = step_mod.predictor(particles, loc, boundary, scene.params, facts)
+    return loc, step_mod.surface_stage(loc, pred, boundary, scene.params, facts)
+
+
 def test_rows_that_come_to_mix_keep_the_density_term_aimed_at_their_lattice():
     """A row whose support mixes lattices without a fill target (it came to mix after
     the fill: water entering the pores beside a wall) keeps the density-invariance term,
@@ -392,9 +399,7 @@ def test_rows_that_come_to_mix_keep_the_density_term_aimed_at_their_lattice():
     late = scene.boundary.set(relax_target=jnp.zeros_like(scene.boundary.relax_target))
 
     def rel_of(boundary):
-        loc = step_mod.local(particles, nbrs, boundary, scene.params, facts, None)
-        pred = step_mod.predictor(particles, loc, boundary, scene.params, facts)
-        surf = step_mod.surface_stage(loc, pred, boundary, scene.params, facts)
+        loc, surf = _surface(scene, particles, nbrs, boundary, facts)
         return loc, surf, step_mod.relaxation(loc, surf, boundary, facts)
 
     loc, surf, rel = rel_of(scene.boundary)
@@ -421,9 +426,7 @@ def test_a_fill_target_whose_support_the_surface_cuts_is_at_least_the_lattices_s
     scene = build_scene(config.parse_config(raw))
     facts, particles = scene.facts, scene.particles
     nbrs = _nbrs(scene)
-    loc = step_mod.local(particles, nbrs, scene.boundary, scene.params, facts, None)
-    pred = step_mod.predictor(particles, loc, scene.boundary, scene.params, facts)
-    surf = step_mod.surface_stage(loc, pred, scene.boundary, scene.params, facts)
+    loc, surf = _surface(scene, particles, nbrs, scene.boundary, facts)
     rel = step_mod.relaxation(loc, surf, scene.boundary, facts)
     s0 = np.asarray(step_mod.lattice_references(loc.vol_f, facts)[0])
     ksum, target = np.asarray(rel.ksum), np.asarray(scene.boundary.relax_target)
@@ -567,9 +570,7 @@ def _corner_normal(wall_top: float, dry_walls: bool) -> np.ndarray:
     scene = build_scene(config.parse_config(raw))
     facts = dataclasses.replace(scene.facts, surface_dry_walls=dry_walls)
     particles, nbrs = scene.particles, _nbrs(scene)
-    loc = step_mod.local(particles, nbrs, scene.boundary, scene.params, facts, None)
-    pred = step_mod.predictor(particles, loc, scene.boundary, scene.params, facts)
-    surf = step_mod.surface_stage(loc, pred, scene.boundary, scene.params, facts)
+    _, surf = _surface(scene, particles, nbrs, scene.boundary, facts)
     x = np.asarray(particles.x[: facts.n_fluid])
     k = int(np.argmin(np.abs(x[:, 0] - 0.5 * d) + np.abs(x[:, 1] - (0.2 - 0.5 * d))))
     assert bool(surf.surface[k])
